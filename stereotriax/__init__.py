@@ -1,0 +1,69 @@
+"""stereotriax: DIC-aided stereophotogrammetry of soil specimens in the triaxial cell.
+
+The public objects compose along the measurement chain::
+
+    PinholeCamera -> RefractiveCell / FlatWindow -> triangulate
+        -> TargetGrid -> HybridTracker -> StrainMesh -> triaxial
+
+Importing the package is light (NumPy, SciPy, xarray): heavier modules load on
+first use of their names, and matplotlib or dask only where a plot or a cluster is
+asked for.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+from stereotriax._version import __version__
+from stereotriax.errors import (
+    CalibrationError,
+    ConfigurationError,
+    DetectionError,
+    GeometryError,
+    ImageReadError,
+    StereotriaxError,
+    TrackingError,
+)
+
+# public name -> module that defines it; loaded on first access (PEP 562)
+_LAZY = {
+    "PinholeCamera": "stereotriax.camera",
+    "CalibrationReport": "stereotriax.camera",
+    "RefractiveCell": "stereotriax.refraction",
+    "FlatWindow": "stereotriax.refraction",
+    "triangulate": "stereotriax.triangulate",
+}
+
+__all__ = [
+    "CalibrationError",
+    "CalibrationReport",
+    "ConfigurationError",
+    "DetectionError",
+    "FlatWindow",
+    "GeometryError",
+    "ImageReadError",
+    "PinholeCamera",
+    "RefractiveCell",
+    "StereotriaxError",
+    "TrackingError",
+    "__version__",
+    "triangulate",
+]
+
+if TYPE_CHECKING:  # pragma: no cover
+    from stereotriax.camera import CalibrationReport, PinholeCamera
+    from stereotriax.refraction import FlatWindow, RefractiveCell
+    from stereotriax.triangulate import triangulate
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'stereotriax' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))

@@ -1,0 +1,50 @@
+"""The exception tree of stereotriax.
+
+Every exception raised on purpose by the library derives from
+:class:`StereotriaxError`, and also from the built-in it refines
+(``ValueError`` or ``RuntimeError``), so a plain ``except ValueError`` still works.
+Messages say what was expected, what arrived and how to fix it.
+
+Per-item failures (one target lost, one ray missing the cell) are *data*, not
+exceptions: NaN plus a status flag (see :mod:`stereotriax.vocabulary`).
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "CalibrationError",
+    "ConfigurationError",
+    "DetectionError",
+    "GeometryError",
+    "ImageReadError",
+    "StereotriaxError",
+    "TrackingError",
+]
+
+
+class StereotriaxError(Exception):
+    """Base class of every error raised by stereotriax."""
+
+
+class CalibrationError(StereotriaxError, ValueError):
+    """Calibration cannot proceed: too few, degenerate or coplanar points, or divergence."""
+
+
+class GeometryError(StereotriaxError, ValueError):
+    """Inconsistent geometry: a point behind a camera, a cell that does not enclose it."""
+
+
+class DetectionError(StereotriaxError, ValueError):
+    """Targets cannot be found or numbered in an image."""
+
+
+class TrackingError(StereotriaxError, RuntimeError):
+    """Tracking cannot continue (no target left, frames of inconsistent shape)."""
+
+
+class ConfigurationError(StereotriaxError, ValueError):
+    """A configuration file or option is invalid."""
+
+
+class ImageReadError(StereotriaxError, OSError):
+    """An image file is missing, truncated or cannot be decoded."""

@@ -1,0 +1,226 @@
+"""One vocabulary for dimensions, variables, units and status flags.
+
+Every public result of stereotriax is an :class:`xarray.Dataset` built from the
+names in this module, so that a variable called ``u`` always means the same thing,
+in the same unit, whichever step produced it. xarray drops attributes in many
+operations; :func:`annotate` puts them back from this one registry.
+
+Conventions
+-----------
+* World frame in mm: ``y`` up along the specimen axis, origin on the cell axis;
+  radius is ``sqrt(x**2 + z**2)`` as in the paper.
+* Pixels: ``u`` to the right, ``v`` down, pixel centres at integer coordinates
+  (OpenCV's convention).
+* Strain is a fraction (unit ``"1"``), compression positive (soil mechanics sign).
+* Stress in kPa, force in kN, time in s (or datetime64 when photos carry EXIF time).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Final
+
+import numpy as np
+import xarray as xr
+
+__all__ = [
+    "DIMS",
+    "STATUS",
+    "VARIABLES",
+    "StatusFlags",
+    "Variable",
+    "annotate",
+    "flag_attrs",
+    "make_dataarray",
+]
+
+# --- dimensions -------------------------------------------------------------------
+
+TIME: Final = "time"
+FACE: Final = "face"
+TARGET: Final = "target"
+ELEMENT: Final = "element"
+CAMERA: Final = "camera"
+AXIS: Final = "axis"  # spatial component x, y, z
+UV: Final = "uv"  # image component u, v
+NODE: Final = "node"  # the four nodes of a quad element
+
+DIMS: Final = (TIME, FACE, TARGET, ELEMENT, CAMERA, AXIS, UV, NODE)
+
+
+@dataclass(frozen=True)
+class Variable:
+    """Metadata of one named variable: CF ``long_name`` and ``units``."""
+
+    long_name: str
+    units: str
+    description: str = ""
+
+    @property
+    def attrs(self) -> dict[str, str]:
+        """The attributes to attach to a DataArray of this variable."""
+        out = {"long_name": self.long_name, "units": self.units}
+        if self.description:
+            out["description"] = self.description
+        return out
+
+
+V = Variable
+
+#: Registry of every variable name used in public Datasets.
+VARIABLES: Final[dict[str, Variable]] = {
+    # image space
+    "u": V("image column coordinate", "pixel", "right-positive, pixel centres at integers"),
+    "v": V("image row coordinate", "pixel", "down-positive, pixel centres at integers"),
+    "du": V("displacement along u", "pixel"),
+    "dv": V("displacement along v", "pixel"),
+    "area": V("blob area", "pixel2"),
+    "circularity": V("blob circularity 4*pi*area/perimeter**2", "1"),
+    "intensity": V("mean blob intensity", "1"),
+    "zncc": V("zero-normalised cross-correlation coefficient", "1"),
+    "row": V("grid row counted from the reference row", "1"),
+    "col": V("grid column counted from the reference column", "1"),
+    "kind": V("target kind", "1"),
+    "reprojection_error": V("reprojection error", "pixel"),
+    # world space
+    "x": V("world X coordinate", "mm", "horizontal"),
+    "y": V("world Y coordinate", "mm", "vertical, along the specimen axis"),
+    "z": V("world Z coordinate", "mm", "horizontal"),
+    "dx": V("displacement along world X", "mm"),
+    "dy": V("displacement along world Y", "mm"),
+    "dz": V("displacement along world Z", "mm"),
+    "radius": V("distance from the specimen axis", "mm"),
+    "theta": V("angle about the specimen axis", "rad", "atan2(x, z)"),
+    "Y0": V("initial height of the target or element centre", "mm"),
+    "theta0": V("initial angle about the specimen axis", "rad", "atan2(x, z)"),
+    "miss_distance": V("ray miss distance at triangulation", "mm"),
+    "axis_x": V("fitted specimen axis X position", "mm"),
+    "axis_z": V("fitted specimen axis Z position", "mm"),
+    # strain (fraction, compression positive)
+    "eps_a": V("axial strain", "1", "nominal, compression positive"),
+    "eps_r": V("radial strain", "1", "nominal, compression positive"),
+    "eps_theta": V("circumferential strain", "1", "nominal, compression positive"),
+    "eps_v": V("volumetric strain", "1", "compression positive"),
+    "eps_s": V("shear (deviatoric) strain", "1", "2/3 (eps_a - eps_r)"),
+    "gamma": V("engineering shear strain on the surface", "1"),
+    # triaxial
+    "axial_load": V("axial load", "kN"),
+    "ram_displacement": V("axial ram displacement", "mm", "downward positive"),
+    "volume_change": V("specimen volume change", "mm3", "expulsion (compression) positive"),
+    "cell_pressure": V("cell pressure", "kPa"),
+    "pore_pressure": V("pore water pressure", "kPa"),
+    "back_pressure": V("back pressure", "kPa"),
+    "area_corrected": V("area-corrected cross section", "mm2"),
+    "q": V("deviator stress", "kPa"),
+    "p_eff": V("mean effective stress p'", "kPa"),
+    "E_sec": V("secant Young's modulus", "MPa"),
+    "E_tan": V("tangent Young's modulus", "MPa"),
+    "G_sec": V("secant shear modulus", "MPa"),
+    "nu": V("Poisson's ratio", "1"),
+    "elapsed": V("time since the first frame", "s"),
+    "status": V("status flag", "1"),
+}
+
+# --- status flags -----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StatusFlags:
+    """A CF flag set: integer values with space-free meanings."""
+
+    name: str
+    meanings: tuple[str, ...]
+
+    @property
+    def values(self) -> np.ndarray:
+        """The flag values ``0..n-1`` as int8."""
+        return np.arange(len(self.meanings), dtype=np.int8)
+
+    def __getattr__(self, item: str) -> int:
+        try:
+            return self.meanings.index(item)
+        except ValueError:
+            raise AttributeError(
+                f"{self.name} has no flag {item!r}; flags are {self.meanings}"
+            ) from None
+
+    def attrs(self) -> dict[str, object]:
+        """CF ``flag_values``/``flag_meanings`` attributes for a status variable."""
+        return flag_attrs(self)
+
+
+#: Status flags of each stage. Value 0 is always success.
+STATUS: Final[dict[str, StatusFlags]] = {
+    # RefractiveCell.trace / project, FlatWindow
+    "ray": StatusFlags("ray", ("ok", "missed_cell", "total_internal_reflection", "not_converged")),
+    # triangulate
+    "triangulation": StatusFlags(
+        "triangulation", ("ok", "too_few_views", "parallel_rays", "not_converged")
+    ),
+    # TargetGrid.detect
+    "detection": StatusFlags("detection", ("ok", "unlabelled", "ambiguous")),
+    # HybridTracker.track
+    "tracking": StatusFlags(
+        "tracking", ("tracked", "predicted", "lost", "out_of_view", "corrected")
+    ),
+    # StrainMesh.strains
+    "strain": StatusFlags("strain", ("ok", "missing_node", "degenerate")),
+}
+
+#: Target kinds in TargetGrid.detect.
+TARGET_KINDS: Final = StatusFlags("kind", ("plain", "row_reference", "column_reference", "origin"))
+
+
+def flag_attrs(flags: StatusFlags) -> dict[str, object]:
+    """Return CF flag attributes for ``flags``.
+
+    Examples
+    --------
+    >>> flag_attrs(STATUS["ray"])["flag_meanings"]
+    'ok missed_cell total_internal_reflection not_converged'
+    """
+    return {
+        "long_name": f"{flags.name} status flag",
+        "units": "1",
+        "flag_values": flags.values,
+        "flag_meanings": " ".join(flags.meanings),
+    }
+
+
+def make_dataarray(name: str, data, dims, *, coords=None) -> xr.DataArray:
+    """Build a DataArray named ``name`` with its registered attributes.
+
+    Raises
+    ------
+    KeyError
+        If ``name`` is not in :data:`VARIABLES` (register it there first).
+    """
+    if name not in VARIABLES:
+        raise KeyError(f"variable {name!r} is not in stereotriax.vocabulary.VARIABLES")
+    return xr.DataArray(data, dims=dims, coords=coords, name=name, attrs=VARIABLES[name].attrs)
+
+
+def annotate(ds: xr.Dataset | xr.DataArray, **flags: StatusFlags):
+    """Restore ``long_name``/``units`` attributes from the registry.
+
+    Variables and coordinates whose names are registered get their attributes back
+    (existing extra attributes are kept); status variables named in ``flags`` get
+    CF flag attributes. Returns a shallow copy; the input is not modified.
+
+    Examples
+    --------
+    >>> ds = xr.Dataset({"u": ("target", [1.0, 2.0])})
+    >>> annotate(ds)["u"].attrs["units"]
+    'pixel'
+    """
+    out = ds.copy(deep=False)
+    if isinstance(out, xr.DataArray):
+        if out.name in VARIABLES:
+            out.attrs = {**out.attrs, **VARIABLES[out.name].attrs}
+        return out
+    for name in list(out.variables):
+        if name in flags:
+            out[name].attrs = {**out[name].attrs, **flag_attrs(flags[name])}
+        elif name in VARIABLES:
+            out[name].attrs = {**out[name].attrs, **VARIABLES[name].attrs}
+    return out
