@@ -1,0 +1,39 @@
+"""Sphinx configuration for the stereotriax documentation."""
+
+import stereotriax
+
+project = "stereotriax"
+author = "stereotriax developers"
+copyright = "2026, stereotriax developers"
+release = stereotriax.__version__
+version = release
+
+extensions = [
+    "sphinx.ext.autodoc",
+    "sphinx.ext.autosummary",
+    "sphinx.ext.intersphinx",
+    "sphinx.ext.mathjax",
+    "numpydoc",
+    "myst_nb",
+]
+
+autosummary_generate = True
+autodoc_typehints = "none"
+numpydoc_show_class_members = False
+numpydoc_class_members_toctree = False
+numpydoc_xref_param_type = False
+myst_enable_extensions = ["dollarmath", "colon_fence"]
+
+# Notebooks are executed by CI's notebook step; the docs render them as they are
+# stored, or execute them here when asked (NB_EXECUTE=1).
+import os  # noqa: E402
+
+nb_execution_mode = "auto" if os.environ.get("NB_EXECUTE") else "off"
+nb_execution_timeout = 600
+
+source_suffix = {".md": "myst-nb", ".ipynb": "myst-nb", ".rst": "restructuredtext"}
+exclude_patterns = ["_build", "**.ipynb_checkpoints"]
+html_theme = "pydata_sphinx_theme"
+html_title = "stereotriax"
+intersphinx_mapping = {}
+suppress_warnings = ["mystnb.unknown_mime_type"]
