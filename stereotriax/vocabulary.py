@@ -103,6 +103,19 @@ VARIABLES: Final[dict[str, Variable]] = {
     "eps_v": V("volumetric strain", "1", "compression positive"),
     "eps_s": V("shear (deviatoric) strain", "1", "2/3 (eps_a - eps_r)"),
     "gamma": V("engineering shear strain on the surface", "1"),
+    "eps_a_surface": V(
+        "axial strain from the surface deformation gradient", "1", "compression positive"
+    ),
+    "eps_theta_surface": V(
+        "circumferential strain from the surface deformation gradient",
+        "1",
+        "compression positive",
+    ),
+    "dy0": V("regression intercept of vertical displacement", "mm"),
+    "n_targets": V("number of targets used", "1"),
+    "n_points": V("number of samples used", "1"),
+    "axis_tilt": V("tilt of the fitted specimen axis from vertical", "rad"),
+    "axis_rms": V("rms residual of the specimen axis fit", "mm"),
     # triaxial
     "axial_load": V("axial load", "kN"),
     "ram_displacement": V("axial ram displacement", "mm", "downward positive"),
@@ -117,8 +130,33 @@ VARIABLES: Final[dict[str, Variable]] = {
     "E_tan": V("tangent Young's modulus", "MPa"),
     "G_sec": V("secant shear modulus", "MPa"),
     "nu": V("Poisson's ratio", "1"),
+    "nu_stderr": V("standard error of Poisson's ratio", "1"),
+    "sigma1_eff": V("axial effective stress", "kPa"),
+    "sigma3_eff": V("radial effective stress", "kPa"),
+    "gamma_u": V("undrained shear strain", "1", "1.5 eps_a"),
+    "E_sec_std": V("standard deviation of secant Young's modulus in the bin", "MPa"),
+    "E0": V("maximum (small-strain) Young's modulus", "MPa"),
+    "E0_stderr": V("standard error of E0", "MPa"),
+    "eps_ref": V("reference strain of the modified hyperbola", "1"),
+    "eps_ref_stderr": V("standard error of eps_ref", "1"),
+    "curvature": V("curvature exponent a of the modified hyperbola", "1"),
+    "curvature_stderr": V("standard error of the curvature exponent", "1"),
+    "bin_lower": V("lower edge of the strain bin", "1"),
+    "bin_upper": V("upper edge of the strain bin", "1"),
     "elapsed": V("time since the first frame", "s"),
+    # synthetic laboratory (stereotriax.synthetic)
+    "colour": V("displayed target colour", "1", "RGB in [0, 1]"),
+    "hidden": V("target hidden by a filter-paper strip or the drainage tube", "1"),
+    "face_row": V("grid row counted from the face's reference row", "1"),
+    "face_col": V("grid column counted from the face's reference column", "1"),
+    "visible": V("target seen by the face", "1"),
+    "ram_bedding": V("bedding error in the ram displacement", "mm", "synthetic truth"),
+    "ram_compliance": V(
+        "apparatus compliance error in the ram displacement", "mm", "synthetic truth"
+    ),
     "status": V("status flag", "1"),
+    "frame_status": V("frame status flag", "1"),
+    "ring": V("blob has a hole (ring marker dot)", "1"),
 }
 
 # --- status flags -----------------------------------------------------------------
@@ -152,7 +190,10 @@ class StatusFlags:
 #: Status flags of each stage. Value 0 is always success.
 STATUS: Final[dict[str, StatusFlags]] = {
     # RefractiveCell.trace / project, FlatWindow
-    "ray": StatusFlags("ray", ("ok", "missed_cell", "total_internal_reflection", "not_converged")),
+    "ray": StatusFlags(
+        "ray",
+        ("ok", "missed_cell", "total_internal_reflection", "not_converged", "invalid_input"),
+    ),
     # triangulate
     "triangulation": StatusFlags(
         "triangulation", ("ok", "too_few_views", "parallel_rays", "not_converged")
@@ -163,12 +204,33 @@ STATUS: Final[dict[str, StatusFlags]] = {
     "tracking": StatusFlags(
         "tracking", ("tracked", "predicted", "lost", "out_of_view", "corrected")
     ),
+    # HybridTracker.track, per frame: frames too flat, saturated or dark to track
+    "frame": StatusFlags("frame", ("ok", "flash", "dark")),
+    # stereotriax.subpixel kernels, per target
+    "subpixel": StatusFlags(
+        "subpixel",
+        (
+            "ok",
+            "not_converged",
+            "no_maximum",
+            "peak_outside",
+            "out_of_window",
+            "flat",
+            "no_blob",
+        ),
+    ),
     # StrainMesh.strains
     "strain": StatusFlags("strain", ("ok", "missing_node", "degenerate")),
+    # triaxial.align (test log interpolated to photo times)
+    "alignment": StatusFlags("alignment", ("ok", "outside_log", "gap")),
+    # triaxial.secant_modulus / tangent_modulus
+    "modulus": StatusFlags("modulus", ("ok", "strain_too_small", "missing")),
 }
 
 #: Target kinds in TargetGrid.detect.
-TARGET_KINDS: Final = StatusFlags("kind", ("plain", "row_reference", "column_reference", "origin"))
+TARGET_KINDS: Final = StatusFlags(
+    "kind", ("plain", "row_reference", "column_reference", "origin", "marker")
+)
 
 
 def flag_attrs(flags: StatusFlags) -> dict[str, object]:
@@ -177,7 +239,7 @@ def flag_attrs(flags: StatusFlags) -> dict[str, object]:
     Examples
     --------
     >>> flag_attrs(STATUS["ray"])["flag_meanings"]
-    'ok missed_cell total_internal_reflection not_converged'
+    'ok missed_cell total_internal_reflection not_converged invalid_input'
     """
     return {
         "long_name": f"{flags.name} status flag",
