@@ -33,6 +33,7 @@ _LAZY = {
     "RefractiveCell": "stereotriax.refraction",
     "FlatWindow": "stereotriax.refraction",
     "triangulate": "stereotriax.triangulate",
+    "Triangulation": "stereotriax.triangulate",
 }
 
 __all__ = [
