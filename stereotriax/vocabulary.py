@@ -82,6 +82,14 @@ VARIABLES: Final[dict[str, Variable]] = {
     "col": V("grid column counted from the reference column", "1"),
     "kind": V("target kind", "1"),
     "reprojection_error": V("reprojection error", "pixel"),
+    "u_centroid": V(
+        "u of the dot's image centroid", "pixel", "area centroid of the projected outline"
+    ),
+    "v_centroid": V(
+        "v of the dot's image centroid", "pixel", "area centroid of the projected outline"
+    ),
+    "drift_u": V("synthetic image drift along u", "pixel", "camera warming, tripod creep"),
+    "drift_v": V("synthetic image drift along v", "pixel", "camera warming, tripod creep"),
     # world space
     "x": V("world X coordinate", "mm", "horizontal"),
     "y": V("world Y coordinate", "mm", "vertical, along the specimen axis"),
