@@ -78,6 +78,49 @@ __all__ += [
 ]
 
 # --- rig / render / noise (rendering engineer) --------------------------------------
-# Add imports of rig.py, render.py and noise.py here and extend __all__, e.g.
-#   from .rig import paper_rig
-#   __all__ += ["paper_rig"]
+from .noise import CameraNoise, jpeg_round_trip  # noqa: E402
+from .render import (  # noqa: E402
+    RenderedSeries,
+    RenderOptions,
+    calibration_truth,
+    image_truth,
+    render,
+    render_calibration,
+    render_series,
+    surface_hits,
+)
+from .rig import (  # noqa: E402
+    Face,
+    Rig,
+    StagePath,
+    calibration_sheet,
+    cell_under_pressure,
+    dummy_cylinder,
+    lame_radial_displacement,
+    paper_rig,
+    scale_camera,
+    stage_path,
+)
+
+__all__ += [
+    "CameraNoise",
+    "Face",
+    "RenderOptions",
+    "RenderedSeries",
+    "Rig",
+    "StagePath",
+    "calibration_sheet",
+    "calibration_truth",
+    "cell_under_pressure",
+    "dummy_cylinder",
+    "image_truth",
+    "jpeg_round_trip",
+    "lame_radial_displacement",
+    "paper_rig",
+    "render",
+    "render_calibration",
+    "render_series",
+    "scale_camera",
+    "stage_path",
+    "surface_hits",
+]
