@@ -44,7 +44,8 @@ def strain_map(
         Position along ``time`` to show (default: the last frame).
     radius
         If given, the horizontal axis is the arc length ``radius * theta0`` in mm;
-        otherwise the angle in degrees.
+        otherwise the angle in degrees. Angles are unrolled about the mean direction
+        of the elements shown, so a face never splits at the +/- pi seam.
 
     Returns
     -------
@@ -58,6 +59,10 @@ def strain_map(
     y0 = np.ravel(np.broadcast_to(frame["Y0"].values, frame[variable].shape))
     th = np.ravel(np.broadcast_to(frame["theta0"].values, frame[variable].shape))
     ok = np.isfinite(value) & np.isfinite(y0) & np.isfinite(th)
+    # unroll about the mean direction of the elements shown, so that a face centred
+    # on theta = pi (the front) does not split at the +/- pi seam
+    centre = np.angle(np.mean(np.exp(1j * th[ok]))) if ok.any() else 0.0
+    th = (th - centre + np.pi) % (2 * np.pi) - np.pi + centre
     horizontal = radius * th if radius is not None else np.degrees(th)
     if ok.sum() >= 3:
         art = ax.tricontourf(

@@ -46,3 +46,13 @@ def test_degradation_curve_drops_non_positive_strain():
     x, _ = ax.lines[0].get_data()
     assert list(x) == pytest.approx([1e-3, 1e-2])
     plt.close("all")
+
+
+def test_strain_map_unrolls_across_the_pi_seam():
+    ds = _strains()
+    ds = ds.assign_coords(theta0=np.pi + ds.theta0)  # a face centred on theta = pi
+    ds = ds.assign_coords(theta0=(ds.theta0 + np.pi) % (2 * np.pi) - np.pi)
+    ax = plot.strain_map(ds)
+    x, _ = ax.lines[0].get_data()
+    assert np.ptp(x) < 70  # 1.2 rad wide, not split into two halves 360 degrees apart
+    plt.close("all")
