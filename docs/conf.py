@@ -1,6 +1,17 @@
 """Sphinx configuration for the stereotriax documentation."""
 
+import shutil
+from pathlib import Path
+
 import stereotriax
+
+# The tutorials are the repository's notebooks, copied in at build time.
+_here = Path(__file__).resolve().parent
+_tutorials = _here / "tutorials"
+shutil.rmtree(_tutorials, ignore_errors=True)
+_tutorials.mkdir()
+for _nb in sorted((_here.parent / "notebooks").glob("*.ipynb")):
+    shutil.copy(_nb, _tutorials / _nb.name)
 
 project = "stereotriax"
 author = "stereotriax developers"
@@ -33,6 +44,7 @@ nb_execution_timeout = 600
 
 source_suffix = {".md": "myst-nb", ".ipynb": "myst-nb", ".rst": "restructuredtext"}
 exclude_patterns = ["_build", "**.ipynb_checkpoints"]
+autosummary_ignore_module_all = False
 html_theme = "pydata_sphinx_theme"
 html_title = "stereotriax"
 intersphinx_mapping = {}
