@@ -65,8 +65,19 @@ def strain_map(
     th = (th - centre + np.pi) % (2 * np.pi) - np.pi + centre
     horizontal = radius * th if radius is not None else np.degrees(th)
     if ok.sum() >= 3:
+        # shared limits give shared contour levels, so panels compare at a glance
+        levels = 20
+        if vmin is not None and vmax is not None:
+            levels = np.linspace(vmin, vmax, 21)
         art = ax.tricontourf(
-            horizontal[ok], y0[ok], value[ok], levels=20, cmap=cmap, vmin=vmin, vmax=vmax
+            horizontal[ok],
+            y0[ok],
+            value[ok],
+            levels=levels,
+            cmap=cmap,
+            vmin=vmin,
+            vmax=vmax,
+            extend="both" if vmin is not None and vmax is not None else "neither",
         )
         ax.plot(horizontal[ok], y0[ok], "k.", ms=1.5, alpha=0.4)
         ax.figure.colorbar(

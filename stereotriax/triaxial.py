@@ -737,7 +737,10 @@ def degradation_curve(
     full = cnt > 0
     c = cnt[full]
     mean_v = sv[full] / c
-    var = np.maximum(svv[full] / c - mean_v**2, 0.0) * np.where(c > 1, c / np.maximum(c - 1, 1), 0)
+    # one sample has no scatter to speak of: NaN, not a zero that would pose as exact
+    var = np.maximum(svv[full] / c - mean_v**2, 0.0) * np.where(
+        c > 1, c / np.maximum(c - 1, 1), np.nan
+    )
     ds = xr.Dataset(
         {
             "eps_a": ("bin", se[full] / c),

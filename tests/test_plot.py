@@ -56,3 +56,10 @@ def test_strain_map_unrolls_across_the_pi_seam():
     x, _ = ax.lines[0].get_data()
     assert np.ptp(x) < 70  # 1.2 rad wide, not split into two halves 360 degrees apart
     plt.close("all")
+
+
+def test_strain_map_shares_levels_when_limits_are_given():
+    ax = plot.strain_map(_strains(), vmin=0.0, vmax=0.2)
+    levels = ax.collections[0].levels
+    assert levels[0] == pytest.approx(0.0) and levels[-1] == pytest.approx(0.2)
+    plt.close("all")

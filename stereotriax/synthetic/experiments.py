@@ -31,6 +31,7 @@ from .stages import Apparatus, Stage, creep, isotropic
 
 __all__ = [
     "PAPER_PRECISION",
+    "PAPER_VOID_RATIO",
     "Chained",
     "chain",
     "consolidation_swelling",
