@@ -34,6 +34,7 @@ _LAZY = {
     "FlatWindow": "stereotriax.refraction",
     "triangulate": "stereotriax.triangulate",
     "Triangulation": "stereotriax.triangulate",
+    "HybridTracker": "stereotriax.tracking",
 }
 
 __all__ = [
@@ -42,6 +43,7 @@ __all__ = [
     "ConfigurationError",
     "DetectionError",
     "FlatWindow",
+    "HybridTracker",
     "GeometryError",
     "ImageReadError",
     "PinholeCamera",

@@ -1,0 +1,1083 @@
+"""Pure kernels for sub-pixel target localisation, vectorised over targets.
+
+Every kernel works on a *stack* of small windows, one per target, shaped
+``(n, h, w)``, so that one call handles all the targets of a frame; there is no
+Python loop over targets. Coordinates inside a window are ``(row, col)`` with pixel
+centres at integers (OpenCV's convention), ``row`` = image ``v``, ``col`` = image ``u``.
+
+The three estimators, from the cheapest to the most precise (ALGORITHMS.md,
+"Sub-pixel localisation"):
+
+* :func:`ptv_centroids`: binarise each window at its local mid level and take the
+  centroid of the blob nearest a prediction (the paper's PTV step, +/-0.3 px).
+* :func:`biquadratic`: zero-normalised cross-correlation (ZNCC) at integer shifts
+  and a 9-point 2D quadratic fit of the correlation peak (the paper's
+  "bi-quadratic" sub-pixel DIC); pixel-locking bias of a few 0.01 px.
+* :func:`icgn`: inverse compositional Gauss-Newton with a first-order (affine)
+  shape function and the ZNSSD criterion on a B-spline interpolant of the current
+  image; unbiased to a few 0.001 px and at the noise bound.
+
+Per-target failures are reported in an int8 status array with the flags of
+``vocabulary.STATUS["subpixel"]``; positions are NaN where the status is not ``ok``.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+from scipy import ndimage as ndi
+from scipy.interpolate import BSpline
+
+from stereotriax.vocabulary import STATUS
+
+__all__ = [
+    "IcgnReference",
+    "biquadratic",
+    "cramer_rao_bound",
+    "extract_windows",
+    "fit_quadric_peak",
+    "has_compiled_kernels",
+    "icgn",
+    "icgn_reference",
+    "prefilter_windows",
+    "ptv_centroids",
+    "zncc_integer",
+]
+
+_S = STATUS["subpixel"]
+OK = _S.ok
+NOT_CONVERGED = _S.not_converged
+NO_MAXIMUM = _S.no_maximum
+PEAK_OUTSIDE = _S.peak_outside
+OUT_OF_WINDOW = _S.out_of_window
+FLAT = _S.flat
+NO_BLOB = _S.no_blob
+
+#: relative eigenvalue below which a warp direction is treated as unobservable
+_RANK_TOL = 5e-2
+_NOISE_K = 4.0  # (2x the median gradient magnitude)^2
+_BAND = 3  # pixels kept beyond the strong-gradient band (30 % of the largest)
+
+
+# --- windows --------------------------------------------------------------------------
+
+
+def extract_windows(image: np.ndarray, centers: np.ndarray, half: int):
+    """Cut square windows of side ``2 * half + 1`` centred on integer pixels.
+
+    Parameters
+    ----------
+    image : (H, W) array
+        Greyscale image.
+    centers : (n, 2) int array
+        Window centres ``(row, col)``.
+    half : int
+        Half side of the windows.
+
+    Returns
+    -------
+    windows : (n, 2 * half + 1, 2 * half + 1) float64
+        The windows; windows reaching outside the image are clamped inside it.
+    origin : (n, 2) int
+        ``(row, col)`` of each window's first pixel in the image.
+    inside : (n,) bool
+        False where the requested window left the image (then ``origin`` was moved).
+    """
+    h, w = image.shape
+    side = 2 * half + 1
+    centers = np.asarray(centers, dtype=np.int64).reshape(-1, 2)
+    origin = centers - half
+    inside = (
+        (origin[:, 0] >= 0)
+        & (origin[:, 1] >= 0)
+        & (origin[:, 0] + side <= h)
+        & (origin[:, 1] + side <= w)
+    )
+    if side > h or side > w:
+        raise ValueError(f"window side {side} is larger than the image {image.shape}")
+    origin = np.stack(
+        [np.clip(origin[:, 0], 0, h - side), np.clip(origin[:, 1], 0, w - side)], axis=1
+    )
+    view = sliding_window_view(image, (side, side))
+    windows = view[origin[:, 0], origin[:, 1]].astype(np.float64)
+    return windows, origin, inside
+
+
+# --- PTV: binarised centroid ----------------------------------------------------------
+
+
+def ptv_centroids(
+    windows: np.ndarray,
+    predicted: np.ndarray,
+    polarity: np.ndarray,
+    *,
+    min_area: float = 4.0,
+    min_contrast: float = 0.0,
+):
+    """Binarised centroid of the blob nearest a prediction, in each window.
+
+    Parameters
+    ----------
+    windows : (n, h, w) array
+        One window per target.
+    predicted : (n, 2) array
+        Predicted position ``(row, col)`` in window coordinates.
+    polarity : (n,) array of +1 / -1
+        +1 for bright targets on a dark background, -1 for dark targets.
+    min_area : float
+        Blobs smaller than this (pixel2) are noise and are ignored.
+    min_contrast : float
+        Windows whose ``max - min`` is below this are flat: no blob is looked for.
+
+    Returns
+    -------
+    centroid : (n, 2) float64
+        ``(row, col)`` centroid in window coordinates; NaN where no blob was found.
+    area : (n,) float64
+        Blob area (pixel2); NaN where none.
+    status : (n,) int8
+        ``ok`` or ``no_blob`` (``STATUS["subpixel"]``).
+
+    Notes
+    -----
+    The threshold is the window's local mid level ``(min + max) / 2`` (the paper's
+    binarisation, "Precision: introduction of sub-pixel DIC", made local). All the
+    windows are labelled in one call of ``cv2.connectedComponentsWithStats`` on a
+    mosaic of the windows separated by blank rows (8-connectivity); the blob whose
+    centroid is nearest the prediction is kept.
+    """
+    n, h, w = windows.shape
+    lo = windows.min(axis=(1, 2))
+    hi = windows.max(axis=(1, 2))
+    mid = 0.5 * (lo + hi)
+    pol = np.asarray(polarity, dtype=np.float64).reshape(n, 1, 1)
+    mosaic = np.zeros((n, h + 1, w), np.uint8)
+    mosaic[:, :h] = (windows - mid[:, None, None]) * pol > 0
+    mosaic[hi - lo <= min_contrast] = 0
+    _, _, stats, cents = cv2.connectedComponentsWithStats(
+        mosaic.reshape(n * (h + 1), w), connectivity=8, ltype=cv2.CV_32S
+    )
+    stats, cents = stats[1:], cents[1:]
+    k = stats[:, cv2.CC_STAT_TOP] // (h + 1)
+    crow = cents[:, 1] - k * (h + 1)
+    ccol = cents[:, 0]
+    area = stats[:, cv2.CC_STAT_AREA].astype(np.float64)
+    pred = np.asarray(predicted, dtype=np.float64)
+    d2 = (crow - pred[k, 0]) ** 2 + (ccol - pred[k, 1]) ** 2
+    d2[area < min_area] = np.inf
+    centroid = np.full((n, 2), np.nan)
+    out_area = np.full(n, np.nan)
+    status = np.full(n, NO_BLOB, np.int8)
+    if len(k):
+        order = np.lexsort((d2, k))
+        ks, first = np.unique(k[order], return_index=True)
+        best = order[first]
+        good = np.isfinite(d2[best])
+        ks, best = ks[good], best[good]
+        centroid[ks, 0] = crow[best]
+        centroid[ks, 1] = ccol[best]
+        out_area[ks] = area[best]
+        status[ks] = OK
+    return centroid, out_area, status
+
+
+# --- ZNCC at integer shifts and the bi-quadratic peak -------------------------------
+
+
+def zncc_integer(template: np.ndarray, windows: np.ndarray) -> np.ndarray:
+    """ZNCC of each template at every integer shift inside its window.
+
+    Parameters
+    ----------
+    template : (n, t, t) array
+        Reference subsets.
+    windows : (n, t + 2 s, t + 2 s) array
+        Current windows, centred like the templates, searched over ``+/- s`` px.
+
+    Returns
+    -------
+    (n, 2 s + 1, 2 s + 1) float64
+        ZNCC; element ``[i, s + dr, s + dc]`` correlates template ``i`` with the window
+        shifted by ``(dr, dc)`` pixels. NaN where either subset is flat.
+    """
+    n, t, _ = template.shape
+    m = windows.shape[1] - t + 1
+    tz = template - template.mean(axis=(1, 2), keepdims=True)
+    tnorm = np.sqrt(np.einsum("nij,nij->n", tz, tz))
+    num = np.empty((n, m, m))
+    for a in range(m):  # loop over the (2 s + 1)^2 shifts, not over targets
+        for b in range(m):
+            num[:, a, b] = np.einsum("nij,nij->n", windows[:, a : a + t, b : b + t], tz)
+    ii = np.zeros((n, windows.shape[1] + 1, windows.shape[2] + 1))
+    ii[:, 1:, 1:] = windows.cumsum(1).cumsum(2)
+    ii2 = np.zeros_like(ii)
+    ii2[:, 1:, 1:] = (windows**2).cumsum(1).cumsum(2)
+
+    def box(s):
+        return s[:, t:, t:] - s[:, :-t, t:] - s[:, t:, :-t] + s[:, :-t, :-t]
+
+    s1, s2 = box(ii), box(ii2)
+    var = np.maximum(s2 - s1**2 / (t * t), 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = num / (tnorm[:, None, None] * np.sqrt(var))
+    out[~np.isfinite(out)] = np.nan
+    return out
+
+
+# least squares of c = a0 + a1 x + a2 y + a3 x^2 + a4 x y + a5 y^2 on the 3x3 grid
+_GY, _GX = np.mgrid[-1:2, -1:2]
+_DESIGN = np.stack(
+    [
+        np.ones(9),
+        _GX.ravel(),
+        _GY.ravel(),
+        _GX.ravel() ** 2,
+        (_GX * _GY).ravel(),
+        _GY.ravel() ** 2,
+    ],
+    axis=1,
+)
+_PINV = np.linalg.pinv(_DESIGN)  # (6, 9)
+
+
+def fit_quadric_peak(surfaces: np.ndarray):
+    """Peak of the 9-point 2D quadratic fitted to 3x3 correlation patches.
+
+    Parameters
+    ----------
+    surfaces : (n, 3, 3) array
+        Correlation values around an integer maximum, ``[row, col]`` offsets -1..1.
+
+    Returns
+    -------
+    offset : (n, 2) float64
+        ``(row, col)`` of the fitted maximum relative to the centre pixel; NaN where
+        the status is not ``ok``.
+    peak : (n,) float64
+        Fitted correlation value at the maximum.
+    status : (n,) int8
+        ``ok``; ``no_maximum`` where the fitted quadric is not concave (Hessian not
+        negative definite: a saddle, a minimum or a flat ridge); ``peak_outside``
+        where the stationary point lies outside the 3x3 patch (``|offset| > 1``).
+
+    Notes
+    -----
+    The paper's "bi-quadratic approximation of the correlation coefficient surface"
+    (after Nishimura et al., 2016) is read as the full 6-term quadric fitted by least
+    squares to the 9 values; its maximum solves ``H d = -g`` with
+    ``H = [[2 a5, a4], [a4, 2 a3]]`` in ``(row, col)`` order.
+    """
+    s = np.asarray(surfaces, dtype=np.float64).reshape(-1, 9)
+    a = s @ _PINV.T  # (n, 6)
+    hxx, hxy, hyy = 2 * a[:, 3], a[:, 4], 2 * a[:, 5]
+    det = hxx * hyy - hxy**2
+    # strictly concave: both curvatures negative, not a ridge to round-off
+    curv = np.maximum(np.abs(hxx), np.abs(hyy)) ** 2
+    concave = (hxx < 0) & (det > 1e-8 * curv) & np.isfinite(det)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dx = (-a[:, 1] * hyy + a[:, 2] * hxy) / det
+        dy = (-a[:, 2] * hxx + a[:, 1] * hxy) / det
+    status = np.full(len(s), OK, np.int8)
+    status[~concave] = NO_MAXIMUM
+    inside = (np.abs(dx) <= 1) & (np.abs(dy) <= 1)
+    status[concave & ~inside] = PEAK_OUTSIDE
+    good = status == OK
+    peak = a[:, 0] + a[:, 1] * dx + a[:, 2] * dy + a[:, 3] * dx**2 + a[:, 4] * dx * dy
+    peak = peak + a[:, 5] * dy**2
+    offset = np.stack([dy, dx], axis=1)
+    offset[~good] = np.nan
+    peak = np.where(good, peak, np.nan)
+    return offset, peak, status
+
+
+def biquadratic(template: np.ndarray, windows: np.ndarray):
+    """Sub-pixel shift by ZNCC at integer shifts and the 9-point quadric fit.
+
+    Parameters
+    ----------
+    template : (n, t, t) array
+        Reference subsets (integer grid).
+    windows : (n, t + 2 s, t + 2 s) array
+        Current windows, same centres as the templates, searched over ``+/- s``.
+
+    Returns
+    -------
+    shift : (n, 2) float64
+        ``(row, col)`` shift of the current pattern with respect to the template;
+        NaN where the status is not ``ok``.
+    zncc : (n,) float64
+        Fitted correlation at the peak (clipped to 1).
+    status : (n,) int8
+        ``ok``, ``peak_outside`` (the integer maximum is on the border of the searched
+        range, or the fitted peak leaves it), ``no_maximum`` or ``flat``.
+    """
+    n = len(template)
+    c = zncc_integer(template, windows)
+    m = c.shape[1]
+    s = (m - 1) // 2
+    flat = ~np.isfinite(c).all(axis=(1, 2))
+    best = np.nanargmax(np.where(np.isfinite(c), c, -np.inf).reshape(n, -1), axis=1)
+    br, bc = np.divmod(best, m)
+    border = (br == 0) | (bc == 0) | (br == m - 1) | (bc == m - 1)
+    r0 = np.clip(br, 1, m - 2)
+    c0 = np.clip(bc, 1, m - 2)
+    idx = np.arange(n)[:, None, None]
+    patch = c[idx, r0[:, None, None] + _GY[None], c0[:, None, None] + _GX[None]]
+    offset, peak, status = fit_quadric_peak(np.nan_to_num(patch))
+    shift = np.stack([r0 - s, c0 - s], axis=1) + offset
+    status[border & (status == OK)] = PEAK_OUTSIDE
+    status[flat] = FLAT
+    shift[status != OK] = np.nan
+    return shift, np.minimum(peak, 1.0), status
+
+
+# --- B-splines --------------------------------------------------------------------------
+
+
+def _cardinal_bspline(degree: int, x: np.ndarray) -> np.ndarray:
+    knots = np.arange(degree + 2) - (degree + 1) / 2
+    return np.nan_to_num(BSpline.basis_element(knots, extrapolate=False)(x))
+
+
+@lru_cache(maxsize=4)
+def _spline_kernels(order: int):
+    """Values and first derivatives of the cardinal B-spline at integer offsets."""
+    k = np.arange(-(order // 2), order // 2 + 1, dtype=np.float64)
+    value = _cardinal_bspline(order, k)
+    deriv = _cardinal_bspline(order - 1, k + 0.5) - _cardinal_bspline(order - 1, k - 0.5)
+    return value, deriv
+
+
+def prefilter_windows(windows: np.ndarray, order: int, *, backend: str = "auto") -> np.ndarray:
+    """B-spline coefficients of each window, ``(n, h, w) -> (n, h, w)``.
+
+    Each window is prefiltered on its own (``scipy.ndimage.spline_filter1d`` along
+    rows and columns, mirror boundaries; or the same recursive filter compiled with
+    numba, ``backend="auto"`` when numba is installed, ``"numpy"`` to force SciPy);
+    points used later must stay a few pixels inside the window, where the boundary
+    has no effect on a flat background.
+    """
+    if _use_numba(backend):
+        return _kernels()[0](np.ascontiguousarray(windows, dtype=np.float64), _POLES[order])
+    c = ndi.spline_filter1d(windows, order, axis=1, mode="mirror")
+    return ndi.spline_filter1d(c, order, axis=2, mode="mirror")
+
+
+def _spline_gradients(coeffs: np.ndarray, order: int):
+    """Gradient of the interpolating spline at the knots, ``(n, h, w)`` each."""
+    value, deriv = _spline_kernels(order)
+    gcol = ndi.convolve1d(ndi.convolve1d(coeffs, deriv, axis=2), value, axis=1)
+    grow = ndi.convolve1d(ndi.convolve1d(coeffs, deriv, axis=1), value, axis=2)
+    return grow, gcol
+
+
+# --- IC-GN ------------------------------------------------------------------------------
+
+
+class IcgnReference(NamedTuple):
+    """Precomputed reference subsets for :func:`icgn` (K points per target).
+
+    Attributes
+    ----------
+    center : (n, 2) int64
+        Subset centre ``(row, col)`` in the reference image.
+    xi, eta : (n, K) float64
+        Point offsets along columns and rows from the centre.
+    weight : (n, K) float64
+        1 for points used, 0 for padding.
+    f : (n, K) float64
+        Zero-mean reference intensities (weighted mean removed).
+    fnorm : (n,) float64
+        ``sqrt(sum w f^2)``.
+    jac : (n, K, 6) float64
+        Steepest-descent images for ``p = (u, u_x, u_y, v, v_x, v_y)``.
+    hess : (n, 6, 6) float64
+        Gauss-Newton Hessian ``J^T J``.
+    jsum, jf : (n, 6) float64
+        ``sum J`` and ``J^T f`` (constant over the iterations).
+    scale : (n, 6) float64
+        Parameter scales ``(1, r, r, 1, r, r)``, ``r`` the largest point offset.
+    basis : (n, 6, 6) float64
+        Eigenvectors of the scaled reference Hessian (columns).
+    keep : (n, 6) bool
+        Directions of ``basis`` that the data determine; the others (the rotation of
+        a round dot) are held fixed during the iterations.
+    sum_fx2, sum_fy2 : (n,) float64
+        ``sum w f_col^2`` and ``sum w f_row^2``: the Cramer-Rao denominators.
+    status : (n,) int8
+        ``ok`` or ``flat``.
+    """
+
+    center: np.ndarray
+    xi: np.ndarray
+    eta: np.ndarray
+    weight: np.ndarray
+    f: np.ndarray
+    fnorm: np.ndarray
+    jac: np.ndarray
+    hess: np.ndarray
+    jsum: np.ndarray
+    jf: np.ndarray
+    scale: np.ndarray
+    basis: np.ndarray
+    keep: np.ndarray
+    sum_fx2: np.ndarray
+    sum_fy2: np.ndarray
+    status: np.ndarray
+
+
+def icgn_reference(
+    windows: np.ndarray,
+    origin: np.ndarray,
+    radius: int,
+    *,
+    order: int = 5,
+    edge_fraction: float = 0.02,
+) -> IcgnReference:
+    """Prepare reference subsets for IC-GN from reference windows.
+
+    Parameters
+    ----------
+    windows : (n, h, h) array
+        Reference windows, with at least ``order`` pixels of margin around the square
+        subset of half side ``radius`` centred in the window.
+    origin : (n, 2) int
+        Window origins ``(row, col)`` in the reference image.
+    radius : int
+        Half side of the square subset.
+    order : {3, 5}
+        B-spline order used for the gradients.
+    edge_fraction : float
+        Keep the subset pixels whose gradient magnitude exceeds this fraction of the
+        subset's largest and twice the median gradient magnitude (the noise level of
+        the flat majority of a dot's subset); the rest (flat interior and background)
+        carries no information on position (it adds nothing to ``sum f_x^2``), slows
+        the convergence with noise and is dropped.
+
+    Returns
+    -------
+    IcgnReference
+    """
+    n, h, _ = windows.shape
+    c0 = h // 2
+    if c0 - radius < order:
+        raise ValueError(f"windows of side {h} are too small for a subset radius {radius}")
+    coeffs = prefilter_windows(windows, order)
+    grow, gcol = _spline_gradients(coeffs, order)
+    sl = slice(c0 - radius, c0 + radius + 1)
+    f = windows[:, sl, sl].reshape(n, -1)
+    fy = grow[:, sl, sl].reshape(n, -1)
+    fx = gcol[:, sl, sl].reshape(n, -1)
+    eta, xi = (
+        g.ravel().astype(np.float64) for g in np.mgrid[-radius : radius + 1, -radius : radius + 1]
+    )
+    g2 = fx**2 + fy**2
+    gmax = g2.max(axis=1)
+    # the flat majority of a dot's subset sets the noise level of the gradient: keep
+    # pixels clearly above it (noise-only pixels add no information, only iterations)
+    gnoise = np.median(g2, axis=1)
+    keep = g2 >= np.maximum((edge_fraction**2) * gmax, _NOISE_K * gnoise)[:, None]
+    # ... and only near the dot's edge: noise alone passes that test in a few per cent
+    # of the background pixels, scattered over the subset
+    side = 2 * radius + 1
+    strong = (g2 >= 0.09 * gmax[:, None]).reshape(n, side, side)
+    plane = np.zeros((3, 3, 3), bool)
+    plane[1] = True
+    band = ndi.binary_dilation(strong, structure=plane, iterations=_BAND)
+    keep &= band.reshape(n, -1)
+    kmax = max(int(keep.sum(axis=1).max()), 1)
+    idx = np.argsort(~keep, axis=1, kind="stable")[:, :kmax]  # kept pixels first
+    take = np.take_along_axis
+    w = take(keep, idx, 1).astype(np.float64)
+    f, fx, fy = take(f, idx, 1), take(fx, idx, 1), take(fy, idx, 1)
+    xi, eta = xi[idx], eta[idx]
+    sw = w.sum(axis=1)
+    fm = (w * f).sum(axis=1) / np.maximum(sw, 1)
+    f = (f - fm[:, None]) * w
+    fnorm = np.sqrt((f**2).sum(axis=1))
+    fx, fy = fx * w, fy * w
+    jac = np.stack([fx, fx * xi, fx * eta, fy, fy * xi, fy * eta], axis=2)
+    hess = np.einsum("nki,nkj->nij", jac, jac)
+    # Pseudo-inverse in parameters scaled to pixels at the subset edge
+    # (u, r u_x, r u_y, v, r v_x, r v_y): the rotation of a round dot is unobservable
+    # (a null direction of H), and an ordinary inverse lets it drift without end.
+    rad = np.sqrt(np.max(np.where(w > 0, xi**2 + eta**2, 0.0), axis=1))
+    rad = np.maximum(rad, 1.0)
+    scale = np.ones((n, 6))
+    scale[:, [1, 2, 4, 5]] = rad[:, None]
+    hs = hess / (scale[:, :, None] * scale[:, None, :])
+    evals, basis = np.linalg.eigh(hs)
+    top = evals[:, -1:]
+    kept = evals > _RANK_TOL * top
+    # translation must be fully determined: its block of the scaled H well conditioned
+    ht = hs[:, [0, 3]][:, :, [0, 3]]
+    tdet = ht[:, 0, 0] * ht[:, 1, 1] - ht[:, 0, 1] ** 2
+    status = np.full(n, OK, np.int8)
+    flat = (gmax <= 1e-12) | (fnorm <= 1e-9) | ~(tdet > (_RANK_TOL * top[:, 0]) ** 2)
+    status[flat] = FLAT
+    center = np.asarray(origin, dtype=np.int64) + c0
+    return IcgnReference(
+        center,
+        xi,
+        eta,
+        w,
+        f,
+        fnorm,
+        jac,
+        hess,
+        jac.sum(1),
+        np.einsum("nk,nkj->nj", f, jac),
+        scale,
+        basis,
+        kept,
+        (fx**2).sum(1),
+        (fy**2).sum(1),
+        status,
+    )
+
+
+def _solve_truncated(hess, b, scale, basis, keep):
+    """``-> x`` with ``hess x = b`` solved in the well-determined subspace only.
+
+    ``(n, 6, 6), (n, 6), (n, 6), (n, 6, 6), (n, 6) -> (n, 6)``. In parameters scaled to
+    pixels at the subset edge, the system is projected on the eigenvectors of the
+    reference Hessian that the data determine (``keep``); the other directions (the
+    rotation of a round dot, whose eigenvalue is noise) get no step, so they cannot
+    drift. The subspace is fixed per target, so it cannot flip between iterations.
+    """
+    ss = scale[:, :, None] * scale[:, None, :]
+    hr = np.einsum("nki,nkl,nlj->nij", basis, hess / ss, basis)
+    br = np.einsum("nki,nk->ni", basis, b / scale)
+    drop = ~keep
+    hr = np.where(drop[:, :, None] | drop[:, None, :], 0.0, hr)
+    hr[drop[:, :, None] & np.eye(6, dtype=bool)[None]] = 1.0
+    br = np.where(drop, 0.0, br)
+    y = np.linalg.solve(hr, br[..., None])[..., 0]
+    return np.einsum("nij,nj->ni", basis, y) / scale
+
+
+def _warp_matrix(p: np.ndarray) -> np.ndarray:
+    """``(n, 6) -> (n, 3, 3)`` homogeneous affine warp in (col, row) order."""
+    n = len(p)
+    m = np.zeros((n, 3, 3))
+    m[:, 0, 0] = 1 + p[:, 1]
+    m[:, 0, 1] = p[:, 2]
+    m[:, 0, 2] = p[:, 0]
+    m[:, 1, 0] = p[:, 4]
+    m[:, 1, 1] = 1 + p[:, 5]
+    m[:, 1, 2] = p[:, 3]
+    m[:, 2, 2] = 1
+    return m
+
+
+def _warp_params(m: np.ndarray) -> np.ndarray:
+    return np.stack(
+        [m[:, 0, 2], m[:, 0, 0] - 1, m[:, 0, 1], m[:, 1, 2], m[:, 1, 0], m[:, 1, 1] - 1], axis=1
+    )
+
+
+def icgn(
+    ref: IcgnReference,
+    coeffs: np.ndarray,
+    origin: np.ndarray,
+    p0: np.ndarray,
+    *,
+    order: int = 5,
+    max_iter: int = 20,
+    tol: float = 1e-4,
+    active: np.ndarray | None = None,
+    backend: str = "auto",
+):
+    """Inverse compositional Gauss-Newton, first-order shape function, ZNSSD.
+
+    Parameters
+    ----------
+    ref : IcgnReference
+        Reference subsets from :func:`icgn_reference` (n targets).
+    coeffs : (n, h, w) array
+        B-spline coefficients of the current windows (:func:`prefilter_windows`).
+    origin : (n, 2) int
+        Origins ``(row, col)`` of the current windows in the current image.
+    p0 : (n, 6) array
+        Start warp ``(u, u_x, u_y, v, v_x, v_y)``: subset point ``(xi, eta)`` maps to
+        column ``center_col + xi + u + u_x xi + u_y eta`` and row
+        ``center_row + eta + v + v_x xi + v_y eta`` of the current image.
+    order : {3, 5}
+        B-spline order of ``coeffs``.
+    max_iter : int
+        Iteration limit.
+    tol : float
+        Convergence when the update moves every subset point by less than ``tol``
+        pixels, ``sqrt(du^2 + dv^2 + r^2 (du_x^2 + du_y^2 + dv_x^2 + dv_y^2)) < tol``
+        with ``r`` the largest point offset.
+    active : (n,) bool, optional
+        Targets to solve; the others are returned with status ``not_converged``.
+    backend : {"auto", "numba", "numpy"}
+        ``"auto"``: the compiled kernel when numba is installed, else NumPy/SciPy
+        (batched over targets, ``map_coordinates(prefilter=False)``); both give the
+        same result to round-off.
+
+    Returns
+    -------
+    p : (n, 6) float64
+        Converged warp; NaN where the status is not ``ok``.
+    zncc : (n,) float64
+        ZNCC between the reference subset and the warped current subset.
+    status : (n,) int8
+        ``ok``, ``not_converged``, ``out_of_window`` (a warped point left the window)
+        or ``flat`` (singular Hessian).
+    n_iter : (n,) int
+        Iterations used.
+
+    Notes
+    -----
+    Pan, Li & Tong (2013), "Fast, robust and accurate digital image correlation
+    calculation without redundant computations", Exp. Mech. 53: the reference
+    steepest-descent images and Hessian are computed once (:func:`icgn_reference`);
+    each iteration interpolates the current image at the warped points
+    (``map_coordinates(prefilter=False)`` on per-window B-spline coefficients stacked
+    into one 2D array, or the compiled kernel), and solves the ZNSSD problem
+    ``min ||f + J dp - a g - b||`` jointly for the warp increment ``dp`` and an
+    intensity gain/offset ``(a, b)``, the latter eliminated exactly (Schur
+    complement: ``H' = H - J^T G (G^T G)^-1 G^T J`` with ``G = [g, 1]``; this is the
+    ZNSSD minimum, without the slow alternation between normalisation and warp that
+    the usual fixed ``||f|| / ||g||`` factor causes on the thin edge band of a dot).
+    Directions that the reference does not determine (the rotation of a round dot)
+    get no step. The warp is composed ``W(p) <- W(p) o W(dp)^-1``. All the targets
+    iterate together (a batched Gauss-Newton); converged targets drop out.
+    ALGORITHMS.md, "Sub-pixel localisation".
+    """
+    n, h, w = coeffs.shape
+    p = np.array(p0, dtype=np.float64).reshape(n, 6)
+    status = np.full(n, NOT_CONVERGED, np.int8)
+    zncc = np.full(n, np.nan)
+    n_iter = np.zeros(n, np.int64)
+    todo = ref.status == OK
+    if active is not None:
+        todo &= np.asarray(active, bool)
+    status[ref.status != OK] = ref.status[ref.status != OK]
+    flat2d = coeffs.reshape(n * h, w)
+    rad = np.maximum(
+        np.sqrt(np.max(np.where(ref.weight > 0, ref.xi**2 + ref.eta**2, 0), axis=1)), 1
+    )
+    lo, hi_r, hi_c = order // 2, h - 1 - (order // 2 + 1), w - 1 - (order // 2 + 1)
+    rel = ref.center - np.asarray(origin, dtype=np.int64)  # subset centre in window
+    if _use_numba(backend):
+        f64 = np.ascontiguousarray
+        loop = _kernels()[1]
+        loop(
+            f64(coeffs, dtype=np.float64),
+            f64(rel, dtype=np.float64),
+            f64(ref.xi),
+            f64(ref.eta),
+            f64(ref.weight),
+            f64(ref.f),
+            f64(ref.fnorm),
+            f64(ref.jac),
+            f64(ref.hess),
+            f64(ref.jsum),
+            f64(ref.jf),
+            f64(ref.scale),
+            f64(ref.basis),
+            f64(ref.keep),
+            f64(rad, dtype=np.float64),
+            p,
+            f64(todo),
+            int(order),
+            int(max_iter),
+            float(tol),
+            status,
+            zncc,
+            n_iter,
+        )
+        p[status != OK] = np.nan
+        zncc[status != OK] = np.nan
+        return p, zncc, status, n_iter
+    idx = np.flatnonzero(todo)
+    for it in range(max_iter):
+        if idx.size == 0:
+            break
+        pa = p[idx]
+        xi, eta, wt = ref.xi[idx], ref.eta[idx], ref.weight[idx]
+        col = rel[idx, 1, None] + xi + pa[:, 0, None] + pa[:, 1, None] * xi + pa[:, 2, None] * eta
+        row = rel[idx, 0, None] + eta + pa[:, 3, None] + pa[:, 4, None] * xi + pa[:, 5, None] * eta
+        used = wt > 0
+        bad = (((row < lo) | (row > hi_r) | (col < lo) | (col > hi_c)) & used).any(
+            axis=1
+        ) | ~np.isfinite(pa).all(axis=1)
+        if bad.any():
+            status[idx[bad]] = OUT_OF_WINDOW
+            keep = ~bad
+            idx, pa, xi, eta, wt = idx[keep], pa[keep], xi[keep], eta[keep], wt[keep]
+            row, col = row[keep], col[keep]
+            if idx.size == 0:
+                break
+        rows = row + (idx * h)[:, None]
+        g = ndi.map_coordinates(
+            flat2d, [rows.ravel(), col.ravel()], order=order, prefilter=False, mode="nearest"
+        ).reshape(row.shape)
+        g = g * wt
+        sw = wt.sum(axis=1)
+        sg = g.sum(axis=1)
+        sgg = (g * g).sum(axis=1)
+        fz = ref.f[idx]
+        gnorm = np.sqrt(np.maximum(sgg - sg**2 / sw, 0.0))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            zncc[idx] = (fz * g).sum(axis=1) / (ref.fnorm[idx] * gnorm)
+        # joint Gauss-Newton on the warp and an intensity gain/offset (g -> a g + b),
+        # the gain/offset eliminated exactly (Schur complement): the ZNSSD minimum,
+        # without the slow alternation between normalisation and warp.
+        jg = np.stack([np.einsum("nk,nkj->nj", g, ref.jac[idx]), ref.jsum[idx]], axis=2)
+        gtg = np.stack([np.stack([sgg, sg], 1), np.stack([sg, sw], 1)], 1)
+        gtf = np.stack([(fz * g).sum(axis=1), fz.sum(axis=1)], axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            det = gtg[:, 0, 0] * gtg[:, 1, 1] - gtg[:, 0, 1] ** 2
+            ginv = (
+                np.stack([np.stack([sw, -sg], 1), np.stack([-sg, sgg], 1)], 1) / det[:, None, None]
+            )
+        hp = ref.hess[idx] - np.einsum("nia,nab,njb->nij", jg, ginv, jg)
+        bp = ref.jf[idx] - np.einsum("nia,nab,nb->ni", jg, ginv, gtf)
+        dp = -_solve_truncated(hp, bp, ref.scale[idx], ref.basis[idx], ref.keep[idx])
+        m = _warp_matrix(pa) @ np.linalg.inv(_warp_matrix(dp))
+        p[idx] = _warp_params(m)
+        n_iter[idx] = it + 1
+        r = rad[idx]
+        step = np.sqrt(
+            dp[:, 0] ** 2 + dp[:, 3] ** 2 + r**2 * (dp[:, [1, 2, 4, 5]] ** 2).sum(axis=1)
+        )
+        done = step < tol
+        dead = ~np.isfinite(step) | ~(gnorm > 1e-9)
+        status[idx[done]] = OK
+        status[idx[dead]] = FLAT
+        idx = idx[~(done | dead)]
+    p[status != OK] = np.nan
+    zncc[status != OK] = np.nan
+    return p, zncc, status, n_iter
+
+
+def cramer_rao_bound(sum_grad2, sigma: float, *, images: int = 2):
+    """Cramer-Rao bound on the standard deviation of a shift estimate (pixel).
+
+    ``sigma_u >= sqrt(images) * sigma / sqrt(sum f_x^2)``; ``images=1`` for a known
+    noise-free pattern, ``images=2`` for DIC between two noisy images
+    (ALGORITHMS.md, "The noise limit").
+    """
+    return np.sqrt(images) * sigma / np.sqrt(np.asarray(sum_grad2, dtype=np.float64))
+
+
+# --- compiled kernels (numba, optional) --------------------------------------------------
+#
+# The same algorithms as the NumPy code above, fused per target so that the interpolation
+# and the Gauss-Newton sums never materialise (n, K) temporaries. Used when numba is
+# importable (``backend="auto"``); the NumPy path is the reference implementation and the
+# tests check that both agree.
+
+try:  # pragma: no cover - exercised where numba is installed
+    import numba as _numba
+except ImportError:  # pragma: no cover
+    _numba = None
+
+_POLES = {
+    3: (np.sqrt(3.0) - 2.0,),
+    5: (
+        np.sqrt(135.0 / 2.0 - np.sqrt(17745.0 / 4.0)) + np.sqrt(105.0 / 4.0) - 6.5,
+        np.sqrt(135.0 / 2.0 + np.sqrt(17745.0 / 4.0)) - np.sqrt(105.0 / 4.0) - 6.5,
+    ),
+}
+
+
+if _numba is not None:  # pragma: no branch
+    _njit = _numba.njit(cache=True, nogil=True)
+    _njit_fast = _numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "arcp"})
+else:  # pragma: no cover
+
+    def _njit(func):
+        return func
+
+    _njit_fast = _njit
+
+
+@_njit
+def _nb_filter_rows(c, poles):
+    # the recursive filter along axis 0 of a 2D array, vectorised over axis 1
+    n, m = c.shape
+    if n == 1:
+        return
+    lam = 1.0
+    for z in poles:
+        lam *= (1.0 - z) * (1.0 - 1.0 / z)
+    c *= lam
+    s = np.empty(m)
+    for z in poles:
+        horizon = min(n, int(np.ceil(np.log(1e-15) / np.log(abs(z)))) + 1)
+        if horizon < n:
+            s[:] = c[0]
+            zk = z
+            for k in range(1, horizon):
+                for q in range(m):
+                    s[q] += zk * c[k, q]
+                zk *= z
+        else:  # exact mirror-boundary sum for short lines
+            iz = 1.0 / z
+            zn = z ** (n - 1)
+            for q in range(m):
+                s[q] = c[0, q] + zn * c[n - 1, q]
+            zk = z
+            z2n = zn * zn * iz
+            for k in range(1, n - 1):
+                for q in range(m):
+                    s[q] += (zk + z2n) * c[k, q]
+                zk *= z
+                z2n *= iz
+            s /= 1.0 - z ** (2 * n - 2)
+        c[0] = s
+        for k in range(1, n):
+            for q in range(m):
+                c[k, q] += z * c[k - 1, q]
+        g = z / (z * z - 1.0)
+        for q in range(m):
+            c[n - 1, q] = g * (c[n - 1, q] + z * c[n - 2, q])
+        for k in range(n - 2, -1, -1):
+            for q in range(m):
+                c[k, q] = z * (c[k + 1, q] - c[k, q])
+
+
+@_njit
+def _nb_prefilter(win, poles):
+    n = win.shape[0]
+    out = np.empty_like(win)
+    for i in range(n):
+        a = win[i].copy()
+        _nb_filter_rows(a, poles)  # along the window's rows axis
+        b = a.T.copy()
+        _nb_filter_rows(b, poles)  # along its columns
+        out[i] = b.T
+    return out
+
+
+@_njit_fast
+def _nb_weights(t, order, wv):
+    # B-spline weights at offsets -(order//2) .. order//2 + 1 for fraction t in [0, 1)
+    if order == 3:
+        s = 1.0 - t
+        wv[0] = s * s * s / 6.0
+        wv[1] = (4.0 - 6.0 * t * t + 3.0 * t * t * t) / 6.0
+        wv[2] = (1.0 + 3.0 * t + 3.0 * t * t - 3.0 * t * t * t) / 6.0
+        wv[3] = t * t * t / 6.0
+    else:
+        for j in range(6):
+            x = abs(t - (j - 2))
+            if x < 1.0:
+                x2 = x * x
+                wv[j] = (66.0 - 60.0 * x2 + 30.0 * x2 * x2 - 10.0 * x2 * x2 * x) / 120.0
+            elif x < 2.0:
+                x2 = x * x
+                wv[j] = (
+                    51.0
+                    + 75.0 * x
+                    - 210.0 * x2
+                    + 150.0 * x2 * x
+                    - 45.0 * x2 * x2
+                    + 5.0 * x2 * x2 * x
+                ) / 120.0
+            elif x < 3.0:
+                y = 3.0 - x
+                wv[j] = y * y * y * y * y / 120.0
+            else:
+                wv[j] = 0.0
+
+
+@_njit_fast
+def _nb_icgn_loop(
+    coeffs,
+    rel,
+    xi,
+    eta,
+    wt,
+    f,
+    fnorm,
+    jac,
+    hess,
+    jsum,
+    jf,
+    scale,
+    basis,
+    keep,
+    rad,
+    p,
+    todo,
+    order,
+    max_iter,
+    tol,
+    status,
+    zncc,
+    n_iter,
+):
+    n, h, w = coeffs.shape
+    kk = xi.shape[1]
+    half = order // 2
+    ntap = order + 1
+    lo = float(half)
+    hi_r = float(h - 1 - (half + 1))
+    hi_c = float(w - 1 - (half + 1))
+    wr = np.empty(ntap)
+    wc = np.empty(ntap)
+    jg = np.empty(6)
+    hp = np.empty((6, 6))
+    bp = np.empty(6)
+    for i in range(n):
+        if not todo[i]:
+            continue
+        for it in range(max_iter):
+            m00 = 1.0 + p[i, 1]
+            m01 = p[i, 2]
+            m02 = p[i, 0]
+            m10 = p[i, 4]
+            m11 = 1.0 + p[i, 5]
+            m12 = p[i, 3]
+            sw = 0.0
+            sg = 0.0
+            sgg = 0.0
+            sfg = 0.0
+            sf = 0.0
+            for a in range(6):
+                jg[a] = 0.0
+            outside = False
+            for k in range(kk):
+                wk = wt[i, k]
+                if wk == 0.0:
+                    continue
+                x = xi[i, k]
+                y = eta[i, k]
+                cc = rel[i, 1] + m00 * x + m01 * y + m02
+                rr = rel[i, 0] + m10 * x + m11 * y + m12
+                if not (rr >= lo and rr <= hi_r and cc >= lo and cc <= hi_c):
+                    outside = True
+                    break
+                r0 = int(np.floor(rr))
+                c0 = int(np.floor(cc))
+                _nb_weights(rr - r0, order, wr)
+                _nb_weights(cc - c0, order, wc)
+                g = 0.0
+                rb = r0 - half
+                cb = c0 - half
+                for a in range(ntap):
+                    acc = 0.0
+                    for b in range(ntap):
+                        acc += wc[b] * coeffs[i, rb + a, cb + b]
+                    g += wr[a] * acc
+                g *= wk
+                fk = f[i, k]
+                sw += wk
+                sg += g
+                sgg += g * g
+                sfg += fk * g
+                sf += fk
+                for a in range(6):
+                    jg[a] += g * jac[i, k, a]
+            n_iter[i] = it + 1
+            if outside or not np.isfinite(m02 + m12):
+                status[i] = OUT_OF_WINDOW
+                break
+            gn2 = sgg - sg * sg / sw
+            if not gn2 > 1e-18:
+                status[i] = FLAT
+                break
+            zncc[i] = sfg / (fnorm[i] * np.sqrt(gn2))
+            det = sgg * sw - sg * sg
+            i00 = sw / det
+            i01 = -sg / det
+            i11 = sgg / det
+            for a in range(6):
+                ga = jg[a]
+                sa = jsum[i, a]
+                ta = i00 * ga + i01 * sa
+                ua = i01 * ga + i11 * sa
+                for b in range(6):
+                    hp[a, b] = hess[i, a, b] - (ta * jg[b] + ua * jsum[i, b])
+                bp[a] = jf[i, a] - (ta * sfg + ua * sf)
+            # truncated solve in the scaled eigenbasis of the reference Hessian
+            hr = np.zeros((6, 6))
+            br = np.zeros(6)
+            for a in range(6):
+                for b in range(6):
+                    s = 0.0
+                    for c in range(6):
+                        vc = basis[i, c, a] / scale[i, c]
+                        for d in range(6):
+                            s += vc * hp[c, d] * basis[i, d, b] / scale[i, d]
+                    hr[a, b] = s
+                s = 0.0
+                for c in range(6):
+                    s += basis[i, c, a] * bp[c] / scale[i, c]
+                br[a] = s
+            for a in range(6):
+                if not keep[i, a]:
+                    for b in range(6):
+                        hr[a, b] = 0.0
+                        hr[b, a] = 0.0
+                    hr[a, a] = 1.0
+                    br[a] = 0.0
+            y = np.linalg.solve(hr, br)
+            dp = np.zeros(6)
+            for a in range(6):
+                s = 0.0
+                for b in range(6):
+                    s += basis[i, a, b] * y[b]
+                dp[a] = -s / scale[i, a]
+            # W(p) <- W(p) o W(dp)^-1
+            d00 = 1.0 + dp[1]
+            d01 = dp[2]
+            d02 = dp[0]
+            d10 = dp[4]
+            d11 = 1.0 + dp[5]
+            d12 = dp[3]
+            dd = d00 * d11 - d01 * d10
+            e00 = d11 / dd
+            e01 = -d01 / dd
+            e10 = -d10 / dd
+            e11 = d00 / dd
+            e02 = -(e00 * d02 + e01 * d12)
+            e12 = -(e10 * d02 + e11 * d12)
+            n00 = m00 * e00 + m01 * e10
+            n01 = m00 * e01 + m01 * e11
+            n02 = m00 * e02 + m01 * e12 + m02
+            n10 = m10 * e00 + m11 * e10
+            n11 = m10 * e01 + m11 * e11
+            n12 = m10 * e02 + m11 * e12 + m12
+            p[i, 0] = n02
+            p[i, 1] = n00 - 1.0
+            p[i, 2] = n01
+            p[i, 3] = n12
+            p[i, 4] = n10
+            p[i, 5] = n11 - 1.0
+            r2 = rad[i] * rad[i]
+            step = dp[0] * dp[0] + dp[3] * dp[3]
+            step += r2 * (dp[1] * dp[1] + dp[2] * dp[2] + dp[4] * dp[4] + dp[5] * dp[5])
+            if not np.isfinite(step):
+                status[i] = FLAT
+                break
+            if np.sqrt(step) < tol:
+                status[i] = OK
+                break
+
+
+def _kernels():
+    return _nb_prefilter, _nb_icgn_loop
+
+
+def _use_numba(backend: str) -> bool:
+    if backend not in ("auto", "numba", "numpy"):
+        raise ValueError(f"backend must be one of ['auto', 'numba', 'numpy']; got {backend!r}")
+    if backend == "numba" and _numba is None:
+        raise ImportError("backend='numba' needs numba: pip install numba")
+    return backend != "numpy" and _numba is not None
+
+
+def has_compiled_kernels() -> bool:
+    """True when numba is importable and the compiled IC-GN kernels are used."""
+    return _numba is not None

@@ -1,0 +1,685 @@
+"""HybridTracker: a PTV estimate refined by sub-pixel correlation (paper Fig. 6).
+
+For every frame and target the tracker
+
+1. predicts the position from the last one and the last velocity;
+2. binarises a window around the prediction at its local mid level and takes the
+   centroid of the blob nearest the prediction (the PTV estimate, +/-0.3 px);
+3. refines it by sub-pixel correlation searched only +/- ``search`` px around that
+   estimate: ``"icgn"`` (inverse compositional Gauss-Newton, affine shape function,
+   ZNSSD, cubic or quintic B-spline; at the noise bound, follows the dots' change of
+   shape) or ``"biquadratic"`` (ZNCC at integer shifts and a 9-point quadric fit, the paper's
+   method; pixel-locking bias of a few 0.01 px);
+4. checks each target's displacement against the local affine motion of its ``k``
+   nearest neighbours; mis-tracks are searched again at the neighbour-predicted
+   position and flagged ``corrected``;
+5. flags whole frames that cannot be tracked (a flash washing out the dots, a dark
+   frame): their targets are ``lost`` and tracking goes on from the last good frame.
+
+Which template
+--------------
+``template="reference"`` (default) correlates every frame with the first one, so
+errors do not accumulate: the scatter stays at the single-pair noise bound however
+long the series. With ``"icgn"`` the affine shape function follows the homogeneous
+stretch of each dot, so the reference template holds to large strain (tested to
+15 % axial strain). ``template="previous"`` correlates each frame with the one
+before (the paper's choice): it follows any change of appearance but the per-step
+errors add up as a random walk (``sqrt(t)`` growth of the scatter), so use it only
+when the dots' look changes in ways an affine map cannot follow (lighting, strong
+non-affine distortion of a dot). ``template="auto"`` keeps the reference template of
+a target until its ZNCC drops below ``zncc_threshold``, then takes the current frame
+as that target's new template: the reference precision while it lasts, with the
+robustness of updates where needed; it is the right choice for ``"biquadratic"``
+(translation only) beyond a few per cent of strain.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+import xarray as xr
+from scipy.spatial import cKDTree
+from tqdm.auto import tqdm
+
+from stereotriax import subpixel as sp
+from stereotriax._validation import check_choice
+from stereotriax.errors import ImageReadError, TrackingError
+from stereotriax.vocabulary import STATUS, annotate
+
+__all__ = ["HybridTracker"]
+
+log = logging.getLogger(__name__)
+
+_T = STATUS["tracking"]
+_F = STATUS["frame"]
+METHODS = ("icgn", "biquadratic")
+TEMPLATES = ("reference", "previous", "auto")
+
+
+# --- frame sources --------------------------------------------------------------------
+
+
+class _Frames:
+    """Random access to frames given as arrays, image paths or a dask array."""
+
+    def __init__(self, frames):
+        self._dask = type(frames).__module__.split(".")[0] == "dask"
+        if self._dask or isinstance(frames, np.ndarray):
+            if frames.ndim != 3:
+                raise ValueError(
+                    f"frames as an array must have shape (time, height, width); got {frames.shape}"
+                )
+        elif isinstance(frames, (str, os.PathLike)) or not isinstance(frames, Sequence):
+            raise TypeError(
+                "frames must be a sequence of 2D arrays or image paths, a (time, height, "
+                f"width) array or a dask array; got {type(frames).__name__}"
+            )
+        self._frames = frames
+
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        item = self._frames[i]
+        if self._dask:
+            item = item.compute()
+        if isinstance(item, (str, os.PathLike)):
+            img = cv2.imread(os.fspath(item), cv2.IMREAD_GRAYSCALE)
+            if img is None:
+                raise ImageReadError(
+                    f"frame {i}: cannot read image {os.fspath(item)!r} (missing, truncated or "
+                    "not an image format OpenCV decodes)"
+                )
+            return img
+        arr = np.asarray(item)
+        if arr.ndim != 2:
+            raise ValueError(
+                f"frame {i} has shape {arr.shape}; frames must be 2D greyscale images "
+                "(convert colour images first, e.g. cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))"
+            )
+        if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
+            raise TypeError(f"frame {i} has dtype {arr.dtype}; expected a real numeric image")
+        return arr
+
+
+# --- neighbour consistency --------------------------------------------------------------
+
+
+def _neighbour_prediction(pos, disp, good, nbr):
+    """Local affine fit of the neighbours' displacements, evaluated at each target.
+
+    ``pos (n, 2), disp (n, 2), good (n,), nbr (n, k) -> prediction (n, 2), valid (n,)``.
+    Weighted least squares of ``d = a + B (x_j - x_i)`` over the good neighbours, with
+    a tiny ridge on ``B`` so that collinear neighbours (a single row of dots) still
+    give the intercept.
+    """
+    dx = pos[nbr] - pos[:, None, :]  # (n, k, 2)
+    w = good[nbr].astype(np.float64)
+    dj = np.where(good[nbr][..., None], disp[nbr], 0.0)
+    x = np.concatenate([np.ones((*dx.shape[:2], 1)), dx], axis=2)  # (n, k, 3)
+    a = np.einsum("nk,nki,nkj->nij", w, x, x)
+    scale = np.einsum("nk,nki->n", w, dx**2) + 1.0
+    a[:, 1, 1] += 1e-6 * scale
+    a[:, 2, 2] += 1e-6 * scale
+    b = np.einsum("nk,nki,nkj->nij", w, x, dj)
+    valid = w.sum(axis=1) >= 3
+    a[~valid] = np.eye(3)
+    coef = np.linalg.solve(a, b)
+    pred = coef[:, 0, :]
+    pred[~valid] = np.nan
+    return pred, valid
+
+
+def _masked_median(x, mask):
+    """Median over axis 1 of ``x (n, k, c)`` where ``mask (n, k)``; NaN where none."""
+    xs = np.sort(np.where(mask[..., None], x, np.inf), axis=1)
+    cnt = mask.sum(axis=1)
+    lo = np.clip((cnt - 1) // 2, 0, None)
+    hi = np.clip(cnt // 2, 0, x.shape[1] - 1)
+    take = np.take_along_axis
+    med = 0.5 * (take(xs, lo[:, None, None], 1)[:, 0] + take(xs, hi[:, None, None], 1)[:, 0])
+    med[cnt == 0] = np.nan
+    return med
+
+
+def _mistracks(pos, disp, good, nbr, tol):
+    """Targets whose displacement departs from their neighbours' by more than ``tol``.
+
+    Returns ``(outlier (n,), predicted displacement (n, 2), valid (n,))``. First a
+    robust screen against the median of the neighbours' displacements (a threshold of
+    ``tol`` + 3 MAD, so a strain gradient across the neighbourhood is not an outlier)
+    removes gross mis-tracks without condemning their innocent neighbours; then a
+    local affine fit without them gives the prediction and the final test.
+    """
+    dn = disp[nbr]
+    gn = good[nbr]
+    med = _masked_median(dn, gn)
+    mad = _masked_median(np.abs(dn - med[:, None, :]), gn)
+    with np.errstate(invalid="ignore"):
+        gross = good & (
+            np.linalg.norm(disp - med, axis=1) > tol + 3 * 1.4826 * np.linalg.norm(mad, axis=1)
+        )
+    pred, valid = _neighbour_prediction(pos, disp, good & ~gross, nbr)
+    res = np.linalg.norm(disp - pred, axis=1)
+    with np.errstate(invalid="ignore"):
+        out = good & (gross | (valid & (res > tol)))
+    return out, pred, valid
+
+
+def _take(ref: sp.IcgnReference, sel) -> sp.IcgnReference:
+    if len(sel) == len(ref.center) and (np.diff(sel) == 1).all() and sel[0] == 0:
+        return ref  # all targets, in order: no copy
+    return sp.IcgnReference(*(np.asarray(a)[sel] for a in ref))
+
+
+def _merge(old: sp.IcgnReference, new: sp.IcgnReference, sel) -> sp.IcgnReference:
+    """Replace the rows ``sel`` of ``old`` by ``new``, padding the point axis."""
+    k = max(old.xi.shape[1], new.xi.shape[1])
+
+    def pad(a):
+        a = np.asarray(a)
+        width = [(0, 0), (0, k - a.shape[1])] + [(0, 0)] * (a.ndim - 2)
+        return np.pad(a, width)
+
+    fields = []
+    for name, a, b in zip(old._fields, old, new, strict=True):
+        if name in ("xi", "eta", "weight", "f", "jac"):
+            a, b = pad(a), pad(b)
+        a = a.copy()
+        a[sel] = b
+        fields.append(a)
+    return sp.IcgnReference(*fields)
+
+
+# --- the tracker ------------------------------------------------------------------------
+
+
+class HybridTracker:
+    """Track targets through an image series: PTV estimate + sub-pixel correlation.
+
+    Parameters
+    ----------
+    method : {"icgn", "biquadratic"}
+        Sub-pixel method (see the module docstring).
+    template : {"reference", "previous", "auto"}
+        Where the correlation template comes from (see "Which template" in the module
+        docstring).
+    subset_radius : int, optional
+        Half side (pixel) of the square correlation subset; default
+        ``ceil(1.2 r + 5)`` with ``r`` the dot radius from ``start``'s ``area``.
+    search : int
+        Sub-pixel correlation is searched only +/- ``search`` px around the PTV estimate
+        (paper: 1 or 2).
+    zncc_threshold : float
+        ``template="auto"``: a target whose ZNCC falls below this gets a new template.
+    min_zncc : float
+        Below this ZNCC a match is rejected (searched again, then ``predicted``).
+    mistrack_tol : float
+        Largest departure (pixel) of a target's frame-to-frame displacement from the
+        local affine motion of its neighbours before it is searched again.
+    neighbours : int
+        ``k`` nearest neighbours for the consistency check.
+    min_contrast : float
+        A frame whose median window contrast falls below this fraction of the first
+        frame's is untrackable (flash or dark frame) and flagged.
+    order : {3, 5}
+        B-spline order of the ``"icgn"`` interpolant: cubic (default) measured
+        |bias| <= 0.0025 px on sharp dots (``benchmarks/subpixel.py``), quintic
+        <= 0.0012 px at about twice the cost.
+    max_iter : int
+        IC-GN iteration limit.
+    tol : float
+        IC-GN convergence: largest point motion of the last update (pixel).
+    progress : bool
+        Show a tqdm progress bar over frames.
+    """
+
+    def __init__(
+        self,
+        method: str = "icgn",
+        *,
+        template: str = "reference",
+        subset_radius: int | None = None,
+        search: int = 2,
+        zncc_threshold: float = 0.9,
+        min_zncc: float = 0.5,
+        mistrack_tol: float = 0.5,
+        neighbours: int = 8,
+        min_contrast: float = 0.3,
+        order: int = 3,
+        max_iter: int = 20,
+        tol: float = 1e-4,
+        progress: bool = True,
+    ):
+        self.method = check_choice("method", method, METHODS)
+        self.template = check_choice("template", template, TEMPLATES)
+        if subset_radius is not None and (
+            int(subset_radius) != subset_radius or subset_radius < 3
+        ):
+            raise ValueError(
+                f"subset_radius must be an integer >= 3 or None; got {subset_radius!r}"
+            )
+        if int(search) != search or not 1 <= search <= 5:
+            raise ValueError(f"search must be an integer from 1 to 5 pixels; got {search!r}")
+        for name, val in (("zncc_threshold", zncc_threshold), ("min_zncc", min_zncc)):
+            if not 0 < val < 1:
+                raise ValueError(f"{name} must be in (0, 1); got {val!r}")
+        if order not in (3, 5):
+            raise ValueError(f"order must be 3 or 5; got {order!r}")
+        if not mistrack_tol > 0:
+            raise ValueError(f"mistrack_tol must be > 0 pixel; got {mistrack_tol!r}")
+        if int(neighbours) != neighbours or neighbours < 3:
+            raise ValueError(f"neighbours must be an integer >= 3; got {neighbours!r}")
+        if not 0 < min_contrast < 1:
+            raise ValueError(f"min_contrast must be in (0, 1); got {min_contrast!r}")
+        self.subset_radius = None if subset_radius is None else int(subset_radius)
+        self.search = int(search)
+        self.zncc_threshold = float(zncc_threshold)
+        self.min_zncc = float(min_zncc)
+        self.mistrack_tol = float(mistrack_tol)
+        self.neighbours = int(neighbours)
+        self.min_contrast = float(min_contrast)
+        self.order = int(order)
+        self.max_iter = int(max_iter)
+        self.tol = float(tol)
+        self.progress = bool(progress)
+
+    def __repr__(self) -> str:
+        keys = [
+            "template",
+            "subset_radius",
+            "search",
+            "zncc_threshold",
+            "min_zncc",
+            "mistrack_tol",
+            "neighbours",
+            "min_contrast",
+            "order",
+            "max_iter",
+            "tol",
+            "progress",
+        ]
+        opts = ", ".join(f"{k}={getattr(self, k)!r}" for k in keys)
+        return f"HybridTracker({self.method!r}, {opts})"
+
+    # -- public ------------------------------------------------------------------------
+
+    def track(self, frames, start: xr.Dataset, *, times=None) -> xr.Dataset:
+        """Track the targets of ``start`` through ``frames``.
+
+        Parameters
+        ----------
+        frames : sequence of (H, W) arrays or image paths, (T, H, W) array or dask array
+            The series; frame 0 is the one ``start`` was detected on. Paths are read
+            lazily, one at a time, as greyscale (``cv2.IMREAD_GRAYSCALE``).
+        start : xarray.Dataset
+            ``TargetGrid.detect`` result on frame 0: ``u``, ``v`` (pixel) over
+            ``target``, optionally ``area`` (pixel2) and coordinates ``row``, ``col``.
+        times : (T,) array, optional
+            ``time`` coordinate; default the frame index.
+
+        Returns
+        -------
+        xarray.Dataset
+            Over ``(time, target)``: ``u``, ``v`` (pixel; NaN where lost or out of
+            view), ``zncc`` (1), ``status`` (int8, ``STATUS["tracking"]``: tracked,
+            predicted -- no measurement, position predicted from the neighbours --,
+            lost, out_of_view, corrected -- a mis-track or failed match found again
+            at the neighbour-predicted position); over ``time``: ``frame_status``
+            (int8, ``STATUS["frame"]``: ok, flash, dark). Coordinates ``time``,
+            ``target``, ``row``, ``col`` (from ``start``).
+
+        Raises
+        ------
+        ValueError
+            Empty or malformed ``start``, frames that are not 2D, bad ``times``.
+        TrackingError
+            A frame whose size differs from frame 0's.
+        ImageReadError
+            An image file that cannot be read.
+        """
+        src = _Frames(frames)
+        n_t = len(src)
+        if n_t == 0:
+            raise ValueError("frames is empty; give at least the frame start was detected on")
+        pos0, area, coords = self._check_start(start)
+        if times is None:
+            times = np.arange(n_t)
+        times = np.asarray(times)
+        if times.shape != (n_t,):
+            raise ValueError(f"times must have shape ({n_t},) like frames; got {times.shape}")
+        first = src[0]
+        run = _Run(self, first, pos0, area)
+        n = len(pos0)
+        u = np.full((n_t, n), np.nan)
+        v = np.full((n_t, n), np.nan)
+        zn = np.full((n_t, n), np.nan)
+        st = np.full((n_t, n), _T.lost, np.int8)
+        fs = np.zeros(n_t, np.int8)
+        u[0], v[0], zn[0], st[0] = run.first_frame()
+        bar = tqdm(range(1, n_t), disable=not self.progress, desc="tracking", unit="frame")
+        for t in bar:
+            img = src[t]
+            if img.shape != first.shape:
+                raise TrackingError(
+                    f"frame {t} has shape {img.shape} but frame 0 has {first.shape}; all "
+                    "frames of a series must have the same size"
+                )
+            fs[t], pos, zn[t], st[t] = run.step(img, t)
+            v[t], u[t] = pos[:, 0], pos[:, 1]
+        bar.close()
+        ds = xr.Dataset(
+            {
+                "u": (("time", "target"), u),
+                "v": (("time", "target"), v),
+                "zncc": (("time", "target"), zn),
+                "status": (("time", "target"), st),
+                "frame_status": ("time", fs),
+            },
+            coords={"time": times, **coords},
+        )
+        ds.attrs.update(
+            method=self.method,
+            template=self.template,
+            subset_radius=run.radius,
+            search=self.search,
+            tracker=repr(self),
+        )
+        return annotate(ds, status=_T, frame_status=_F)
+
+    # -- helpers ---------------------------------------------------------------------
+
+    @staticmethod
+    def _check_start(start):
+        if not isinstance(start, xr.Dataset):
+            raise TypeError(
+                "start must be the xarray.Dataset of TargetGrid.detect; "
+                f"got {type(start).__name__}"
+            )
+        for name in ("u", "v"):
+            if name not in start or start[name].dims != ("target",):
+                raise ValueError(f"start must have a variable {name!r} over dim 'target'")
+        n = start.sizes["target"]
+        if n == 0:
+            raise ValueError("start has no targets; detect targets on the first frame first")
+        pos = np.stack([start["v"].values, start["u"].values], axis=1).astype(np.float64)
+        if not np.isfinite(pos).all():
+            raise ValueError("start u, v contain NaN or inf; drop undetected targets first")
+        area = None
+        if "area" in start and start["area"].dims == ("target",):
+            area = np.asarray(start["area"].values, dtype=np.float64)
+            if not (np.isfinite(area) & (area > 0)).any():
+                area = None
+        coords = {"target": start["target"].values if "target" in start.coords else np.arange(n)}
+        for name in ("row", "col"):
+            if name in start.coords or name in start:
+                coords[name] = ("target", np.asarray(start[name].values))
+        return pos, area, coords
+
+
+class _Run:
+    """State of one ``track`` call (positions, templates); discarded afterwards."""
+
+    def __init__(self, cfg: HybridTracker, first: np.ndarray, pos0: np.ndarray, area):
+        self.cfg = cfg
+        self.shape = first.shape
+        self.n = len(pos0)
+        self.pos0 = pos0
+        if area is None:
+            area = self._probe_area(first, pos0)
+        r_dot = math.sqrt(float(np.nanmedian(area)) / math.pi)
+        self.r_dot = r_dot
+        self.radius = cfg.subset_radius or math.ceil(1.2 * r_dot + 5)
+        self.first = first
+        k = min(cfg.neighbours, self.n - 1)
+        self.nbr = None
+        if k >= 3:
+            _, self.nbr = cKDTree(pos0).query(pos0, k=k + 1)
+            self.nbr = self.nbr[:, 1:]
+
+    def _probe_area(self, img, pos):
+        half = int(min(40, (min(img.shape) - 1) // 2))
+        win, org, _ = sp.extract_windows(img, np.rint(pos).astype(int), half)
+        c = win[:, half, half]
+        mid = 0.5 * (win.min((1, 2)) + win.max((1, 2)))
+        pol = np.where(c >= mid, 1.0, -1.0)
+        _, area, _ = sp.ptv_centroids(win, pos - org, pol)
+        if not np.isfinite(area).any():
+            raise ValueError("no target blobs found at start's u, v in frame 0")
+        return area
+
+    # -- templates -------------------------------------------------------------------
+
+    def _set_templates(self, img, pos, sel):
+        """(Re)build the templates of targets ``sel`` from ``img`` at ``pos[sel]``."""
+        cfg = self.cfg
+        center = np.rint(pos[sel]).astype(np.int64)
+        if cfg.method == "icgn":
+            half = self.radius + cfg.order + 3
+            win, org, inside = sp.extract_windows(img, center, half)
+            ref = sp.icgn_reference(win, org, self.radius, order=cfg.order)
+            st = ref.status.copy()
+            st[~inside] = sp.OUT_OF_WINDOW
+            ref = ref._replace(status=st)
+            self.ref = ref if not hasattr(self, "ref") else _merge(self.ref, ref, sel)
+            if not hasattr(self, "ext"):
+                self.ext = np.zeros(self.n)
+            used = ref.weight > 0
+            self.ext[sel] = np.max(
+                np.where(used, np.maximum(np.abs(ref.xi), np.abs(ref.eta)), 0), axis=1
+            )
+        else:
+            win, org, inside = sp.extract_windows(img, center, self.radius)
+            if not hasattr(self, "tmpl"):
+                self.tmpl = np.zeros((self.n, *win.shape[1:]))
+                self.tmpl_ok = np.zeros(self.n, bool)
+            self.tmpl[sel] = win
+            self.tmpl_ok[sel] = inside & (win.max((1, 2)) > win.min((1, 2)))
+        self.center[sel] = center
+        self.delta[sel] = pos[sel] - center
+        self.affine[sel] = 0.0
+
+    def first_frame(self):
+        n = self.n
+        self.center = np.zeros((n, 2), np.int64)
+        self.delta = np.zeros((n, 2))
+        self.affine = np.zeros((n, 4))  # u_x, u_y, v_x, v_y
+        self.pos = self.pos0.copy()
+        self.vel = np.zeros((n, 2))
+        self.t_last = np.zeros(n, np.int64)
+        self.visible = np.ones(n, bool)
+        img = self.first
+        half = self._window_half()
+        win, _, inside = sp.extract_windows(img, np.rint(self.pos).astype(int), half)
+        c = win[:, half, half]
+        mid = 0.5 * (win.min((1, 2)) + win.max((1, 2)))
+        self.polarity = np.where(c >= mid, 1.0, -1.0)
+        self.contrast0 = (
+            np.median((win.max((1, 2)) - win.min((1, 2)))[inside]) if inside.any() else 0
+        )
+        self.level0 = float(np.median(win.mean(axis=(1, 2))[inside])) if inside.any() else 0.0
+        self._set_templates(img, self.pos, np.arange(n))
+        ok = self._template_ok() & inside
+        self.visible = ok
+        status = np.where(ok, _T.tracked, _T.out_of_view).astype(np.int8)
+        u = np.where(ok, self.pos[:, 1], np.nan)
+        v = np.where(ok, self.pos[:, 0], np.nan)
+        return u, v, np.where(ok, 1.0, np.nan), status
+
+    def _template_ok(self):
+        if self.cfg.method == "icgn":
+            return self.ref.status == sp.OK
+        return self.tmpl_ok.copy()
+
+    # -- one frame -------------------------------------------------------------------
+
+    def _window_half(self, sel=None):
+        """Half side of the current-frame windows.
+
+        The warped subset points plus the spline support (``"icgn"``), or the dot
+        plus the search range (``"biquadratic"``).
+        """
+        cfg = self.cfg
+        if sel is None:
+            sel = np.arange(self.n)
+        a = float(np.abs(self.affine[sel]).reshape(-1, 2, 2).sum(2).max(initial=0))
+        if cfg.method == "icgn" and hasattr(self, "ext"):
+            ext = float(self.ext[sel].max(initial=1.0))
+            return math.ceil(ext * (1 + a) + 1.5) + cfg.order // 2 + 3
+        return math.ceil(self.radius * (1 + a) + 1.5) + cfg.search + 2
+
+    def _measure(self, img, pred, sel):
+        """PTV estimate + sub-pixel correlation for targets ``sel`` near ``pred``.
+
+        Returns positions (m, 2), zncc (m,), ok (m,), inside (m,), contrast (m,).
+        """
+        cfg = self.cfg
+        m = len(sel)
+        half = self._window_half(sel)
+        cen = np.rint(pred).astype(np.int64)
+        win, org, inside = sp.extract_windows(img, cen, half)
+        lo, hi = win.min((1, 2)), win.max((1, 2))
+        contrast = hi - lo
+        cent, _, pst = sp.ptv_centroids(
+            win, pred - org, self.polarity[sel], min_area=0.1 * math.pi * self.r_dot**2
+        )
+        est = cent + org
+        found = pst == sp.OK
+        near = found & (np.abs(est - pred).max(axis=1) <= 1.0)
+        startp = np.where((near | ~found)[:, None], pred, est)
+        if cfg.method == "icgn":
+            moved = np.flatnonzero(np.abs(np.rint(startp) - cen).max(axis=1) > 1)
+            if moved.size:
+                w2, o2, i2 = sp.extract_windows(img, np.rint(startp[moved]).astype(int), half)
+                win[moved], org[moved], inside[moved] = w2, o2, i2
+            ref = _take(self.ref, sel)
+            a = self.affine[sel]
+            c, d = self.center[sel], self.delta[sel]
+            p0 = np.zeros((m, 6))
+            p0[:, [1, 2, 4, 5]] = a
+            p0[:, 0] = startp[:, 1] - c[:, 1] - d[:, 1] - (a[:, 0] * d[:, 1] + a[:, 1] * d[:, 0])
+            p0[:, 3] = startp[:, 0] - c[:, 0] - d[:, 0] - (a[:, 2] * d[:, 1] + a[:, 3] * d[:, 0])
+            coeffs = sp.prefilter_windows(win, cfg.order)
+            p, zncc, st, _ = sp.icgn(
+                ref,
+                coeffs,
+                org,
+                p0,
+                order=cfg.order,
+                max_iter=cfg.max_iter,
+                tol=cfg.tol,
+                active=inside,
+            )
+            pos = np.stack(
+                [
+                    c[:, 0] + d[:, 0] + p[:, 3] + p[:, 4] * d[:, 1] + p[:, 5] * d[:, 0],
+                    c[:, 1] + d[:, 1] + p[:, 0] + p[:, 1] * d[:, 1] + p[:, 2] * d[:, 0],
+                ],
+                axis=1,
+            )
+            aff = p[:, [1, 2, 4, 5]]
+        else:
+            c, d = self.center[sel], self.delta[sel]
+            s0 = np.rint(startp - c - d).astype(np.int64)
+            bw, _, bin_ = sp.extract_windows(img, c + s0, self.radius + cfg.search)
+            shift, zncc, st = sp.biquadratic(self.tmpl[sel], bw)
+            st[~self.tmpl_ok[sel]] = sp.FLAT
+            inside &= bin_
+            pos = c + d + s0 + shift
+            aff = np.zeros((m, 4))
+        ok = (st == sp.OK) & inside & (zncc >= cfg.min_zncc)
+        # the hybrid search range: correlation only +/- search around the estimate
+        ok &= np.abs(pos - startp).max(axis=1) <= cfg.search + 0.5
+        ok &= contrast >= cfg.min_contrast * self.contrast0
+        pos[~ok] = np.nan
+        return pos, zncc, ok, inside, (contrast, win.mean(axis=(1, 2))), aff
+
+    def step(self, img, t):
+        cfg = self.cfg
+        n = self.n
+        gap = (t - self.t_last)[:, None]
+        pred = self.pos + self.vel * gap
+        allx = np.arange(n)
+        pos, zncc, ok, inside, (contrast, mean), aff = self._measure(img, pred, allx)
+        status = np.full(n, _T.tracked, np.int8)
+        # whole-frame check: a flash or a dark frame washes the dots out everywhere
+        level = np.median(contrast[inside]) if inside.any() else 0.0
+        if level < cfg.min_contrast * self.contrast0:
+            bright = np.median(mean[inside]) if inside.any() else 0.0
+            flag = _F.flash if bright > self.level0 else _F.dark
+            log.info("frame %d flagged %s: dots washed out", t, _F.meanings[flag])
+            return flag, np.full((n, 2), np.nan), np.full(n, np.nan), np.full(n, _T.lost, np.int8)
+        oov = ~inside | ~self.visible
+        disp = pos - self.pos
+        bad = ~ok & ~oov
+        if self.nbr is not None:
+            # compare motion per frame: targets may have missed different frames
+            out, rpred, valid = _mistracks(
+                self.pos, disp / gap, ok & ~oov, self.nbr, cfg.mistrack_tol / gap[:, 0]
+            )
+            dpred = rpred * gap
+            bad |= out
+        else:
+            dpred = np.full((n, 2), np.nan)
+            valid = np.zeros(n, bool)
+        retry = np.flatnonzero(bad)
+        if retry.size:
+            guess = np.where(valid[retry, None], self.pos[retry] + dpred[retry], pred[retry])
+            p2, z2, ok2, _, _, a2 = self._measure(img, guess, retry)
+            d2 = p2 - self.pos[retry]
+            consistent = ~valid[retry] | (
+                np.linalg.norm(d2 - dpred[retry], axis=1) <= cfg.mistrack_tol
+            )
+            good2 = ok2 & consistent
+            fixed = retry[good2]
+            pos[fixed], zncc[fixed], aff[fixed] = p2[good2], z2[good2], a2[good2]
+            status[fixed] = _T.corrected
+            failed = retry[~good2]
+            predicted = failed[valid[failed]]
+            status[predicted] = _T.predicted
+            pos[predicted] = self.pos[predicted] + dpred[predicted]
+            zncc[predicted] = np.nan
+            lost = failed[~valid[failed]]
+            status[lost] = _T.lost
+            pos[lost] = np.nan
+            zncc[lost] = np.nan
+            if fixed.size or failed.size:
+                log.info(
+                    "frame %d: %d targets re-searched, %d corrected", t, retry.size, fixed.size
+                )
+        status[oov] = _T.out_of_view
+        pos[oov] = np.nan
+        zncc[oov] = np.nan
+        measured = (status == _T.tracked) | (status == _T.corrected)
+        # state update
+        newpos = np.where(measured[:, None], pos, np.nan)
+        gap1 = gap[:, 0]
+        self.vel[measured] = (newpos[measured] - self.pos[measured]) / gap1[measured, None]
+        self.pos[measured] = newpos[measured]
+        self.t_last[measured] = t
+        self.affine[measured] = aff[measured]
+        pred_only = status == _T.predicted
+        self.pos[pred_only] = pos[pred_only]
+        self.vel[pred_only] = dpred[pred_only] / gap1[pred_only, None]
+        self.t_last[pred_only] = t
+        # template update
+        if cfg.template == "previous":
+            upd = np.flatnonzero(measured)
+        elif cfg.template == "auto":
+            upd = np.flatnonzero(measured & (zncc < cfg.zncc_threshold))
+        else:
+            upd = np.empty(0, np.int64)
+        if upd.size:
+            self._set_templates(img, self.pos, upd)
+            bad_t = upd[~self._template_ok()[upd]]
+            if bad_t.size:  # keep tracking, template could not be rebuilt there
+                log.info("frame %d: %d templates could not be rebuilt", t, bad_t.size)
+        out_pos = np.where(
+            ((status == _T.tracked) | (status == _T.corrected) | pred_only)[:, None], pos, np.nan
+        )
+        return _F.ok, out_pos, zncc, status

@@ -1,0 +1,350 @@
+"""HybridTracker on synthetic dot series with known motion (analytic ground truth)."""
+
+import cv2
+import numpy as np
+import pytest
+import xarray as xr
+from numpy.testing import assert_allclose
+from scipy.special import erfc
+
+from stereotriax import subpixel as sp
+from stereotriax.errors import ImageReadError, TrackingError
+from stereotriax.tracking import HybridTracker
+from stereotriax.vocabulary import STATUS
+
+T = STATUS["tracking"]
+F = STATUS["frame"]
+R_DOT, PITCH, SHAPE = 7.0, 26.0, (180, 180)
+
+
+def render(centers, *, affine=None, blur=1.0, noise=0.0, rng=None, bg=40.0, contrast=160.0):
+    """Pixel-integrated erf-edged dots (8x8 Gauss-Legendre per pixel); (row, col) centres;
+    ``affine`` (2, 2) maps reference (row, col) offsets to image offsets."""
+    img = np.full(SHAPE, bg)
+    a = np.eye(2) if affine is None else np.asarray(affine, float)
+    ai = np.linalg.inv(a)
+    x, wq = np.polynomial.legendre.leggauss(8)
+    qr, qc = np.meshgrid(0.5 * x, 0.5 * x, indexing="ij")
+    qw = np.outer(0.5 * wq, 0.5 * wq)
+    ext = int(np.ceil((R_DOT + 5 * blur + 2) * np.abs(a).sum(1).max()))
+    for cr, cc in np.asarray(centers, float).reshape(-1, 2):
+        r0, r1 = max(int(cr) - ext, 0), min(int(cr) + ext + 1, SHAPE[0])
+        c0, c1 = max(int(cc) - ext, 0), min(int(cc) + ext + 1, SHAPE[1])
+        if r0 >= r1 or c0 >= c1:
+            continue
+        rr, ccg = np.mgrid[r0:r1, c0:c1]
+        dr = rr[..., None, None] + qr - cr
+        dc = ccg[..., None, None] + qc - cc
+        rho = np.hypot(ai[0, 0] * dr + ai[0, 1] * dc, ai[1, 0] * dr + ai[1, 1] * dc)
+        prof = 0.5 * erfc((rho - R_DOT) / (np.sqrt(2) * blur))
+        img[r0:r1, c0:c1] += contrast * (prof * qw).sum((-1, -2))
+    if noise:
+        img = img + rng.normal(0, noise, SHAPE)
+    return img
+
+
+@pytest.fixture(scope="module")
+def grid():
+    g = np.random.default_rng(7)
+    rr, cc = np.mgrid[0:5, 0:5]
+    centre = np.array([SHAPE[0] / 2, SHAPE[1] / 2])
+    pos = np.stack([rr.ravel(), cc.ravel()], 1) * PITCH - 2 * PITCH + centre
+    pos = pos + g.uniform(-0.5, 0.5, pos.shape)  # sub-pixel start positions
+    return pos, rr.ravel(), cc.ravel(), centre
+
+
+def start_ds(pos, rows, cols):
+    n = len(pos)
+    return xr.Dataset(
+        {
+            "u": ("target", pos[:, 1]),
+            "v": ("target", pos[:, 0]),
+            "area": ("target", np.full(n, np.pi * R_DOT**2)),
+            "circularity": ("target", np.ones(n)),
+            "kind": ("target", np.zeros(n, np.int8)),
+        },
+        coords={"target": np.arange(n), "row": ("target", rows), "col": ("target", cols)},
+    )
+
+
+def crb(sigma, blur=1.0):
+    """sqrt(2) sigma / sqrt(sum f_u^2), sum from the renderer's exact derivative."""
+    c = np.array([[SHAPE[0] / 2 + 0.3, SHAPE[1] / 2 + 0.2]])
+    h = 1e-3
+    e = np.array([0, h])
+    d = (render(c + e, blur=blur) - render(c - e, blur=blur)) / (2 * h)
+    return np.sqrt(2) * sigma / np.sqrt((d**2).sum())
+
+
+def errors(ds, truth):
+    return ds.u.values - truth[..., 1], ds.v.values - truth[..., 0]
+
+
+def test_stationary_series_zero_motion_and_scatter_at_bound(grid, rng):
+    pos, rows, cols, _ = grid
+    sigma, n_t = 2.0, 8
+    clean = render(pos)
+    frames = [clean + rng.normal(0, sigma, SHAPE) for _ in range(n_t)]
+    ds = HybridTracker(progress=False).track(frames, start_ds(pos, rows, cols))
+    assert (ds.status.values == T.tracked).all()
+    du = ds.u.values[1:] - ds.u.values[0]  # displacement from frame 0: two noisy images
+    dv = ds.v.values[1:] - ds.v.values[0]
+    bound = crb(sigma)
+    m = du.size
+    # zero mean motion within 4 standard errors
+    assert abs(du.mean()) < 4 * bound / np.sqrt(m) * 2  # x2: frames share frame 0's noise
+    assert abs(dv.mean()) < 4 * bound / np.sqrt(m) * 2
+    # the scatter of the displacement is the two-image Cramer-Rao bound: with 175
+    # samples (25 targets x 7 frames, correlated through frame 0 by 1/2) the std is
+    # known to ~8 %; 0.75..1.3 leaves room for that and the 1.2 bar of the benchmark
+    for d in (du, dv):
+        assert 0.75 < d.std() / bound < 1.3
+
+
+@pytest.mark.parametrize("method,atol", [("icgn", 0.01), ("biquadratic", 0.05)])
+def test_known_translation_recovered(grid, rng, method, atol):
+    pos, rows, cols, _ = grid
+    step = np.array([0.63, -0.41])  # (row, col) per frame, sub-pixel and > 1 px in total
+    truth = np.stack([pos + t * step for t in range(6)])
+    frames = [render(c, noise=0.5, rng=rng) for c in truth]
+    ds = HybridTracker(method, progress=False).track(frames, start_ds(pos, rows, cols))
+    assert (ds.status.values == T.tracked).all()
+    eu, ev = errors(ds, truth)
+    # icgn: 4 x the noise bound (0.0016 px) plus bias < 0.005; biquadratic: its
+    # pixel-locking bias (a few 0.01 px, ALGORITHMS.md)
+    assert_allclose(eu, 0, atol=atol)
+    assert_allclose(ev, 0, atol=atol)
+
+
+def test_known_homogeneous_strain_recovered(grid, rng):
+    pos, rows, cols, centre = grid
+    truth, frames = [], []
+    for t in range(6):
+        e = 0.004 * t
+        a = np.array([[1 - e, 0.3 * e], [0.3 * e, 1 + 0.5 * e]])  # (row, col) map
+        c = centre + (pos - centre) @ a.T + [0.2 * t, 0.1 * t]
+        truth.append(c)
+        frames.append(render(c, affine=a, noise=0.5, rng=rng))
+    truth = np.stack(truth)
+    ds = HybridTracker(progress=False).track(frames, start_ds(pos, rows, cols))
+    assert (ds.status.values == T.tracked).all()
+    eu, ev = errors(ds, truth)
+    assert_allclose(eu, 0, atol=0.01)
+    assert_allclose(ev, 0, atol=0.01)
+
+
+@pytest.mark.parametrize("template", ["reference", "previous", "auto"])
+def test_fifteen_percent_axial_strain_no_target_lost(grid, rng, template):
+    pos, rows, cols, centre = grid
+    eps = np.linspace(0, 0.15, 11)
+    truth, frames = [], []
+    for e in eps:
+        a = np.diag([1 + e, 1 + 0.5 * e])  # stretch in v, lateral expansion in u
+        c = centre + (pos - centre) @ a.T
+        truth.append(c)
+        frames.append(render(c, affine=a, noise=1.0, rng=rng))
+    truth = np.stack(truth)
+    ds = HybridTracker(template=template, progress=False).track(frames, start_ds(pos, rows, cols))
+    assert np.isin(ds.status.values, [T.tracked, T.corrected]).all()
+    assert np.isfinite(ds.u.values).all()
+    eu, ev = errors(ds, truth)
+    # reference template: noise-bound precision throughout; previous: a random walk
+    # of 10 steps, sqrt(10) x larger
+    tol = 0.02 if template != "previous" else 0.05
+    assert_allclose(eu, 0, atol=tol)
+    assert_allclose(ev, 0, atol=tol)
+
+
+def test_dark_dots_on_a_bright_membrane(grid, rng):
+    pos, rows, cols, _ = grid
+    step = np.array([-0.35, 0.55])
+    truth = np.stack([pos + t * step for t in range(4)])
+    frames = [255.0 - render(c, noise=0.5, rng=rng) for c in truth]
+    ds = HybridTracker(progress=False).track(frames, start_ds(pos, rows, cols))
+    assert (ds.status.values == T.tracked).all()
+    eu, ev = errors(ds, truth)
+    assert_allclose(eu, 0, atol=0.01)
+    assert_allclose(ev, 0, atol=0.01)
+
+
+def test_biquadratic_auto_template_follows_large_strain(grid, rng):
+    pos, rows, cols, centre = grid
+    truth, frames = [], []
+    for e in np.linspace(0, 0.15, 11):
+        a = np.diag([1 + e, 1 + 0.5 * e])
+        c = centre + (pos - centre) @ a.T
+        truth.append(c)
+        frames.append(render(c, affine=a, noise=1.0, rng=rng))
+    ds = HybridTracker("biquadratic", template="auto", zncc_threshold=0.97, progress=False).track(
+        frames, start_ds(pos, rows, cols)
+    )
+    assert np.isin(ds.status.values, [T.tracked, T.corrected]).all()
+    eu, ev = errors(ds, np.stack(truth))
+    assert np.abs(eu).max() < 0.1 and np.abs(ev).max() < 0.1
+
+
+def test_swapped_target_is_detected_and_corrected(grid, rng, monkeypatch):
+    pos, rows, cols, _ = grid
+    step = np.array([0.3, 0.2])
+    truth = np.stack([pos + t * step for t in range(5)])
+    frames = [render(c, noise=0.5, rng=rng) for c in truth]
+    victim, bad_frame = 12, 3  # the centre target; its PTV estimate lands on a neighbour
+    calls = {"n": 0}
+    real = sp.ptv_centroids
+
+    def corrupt(windows, predicted, polarity, **kw):
+        calls["n"] += 1
+        cen, area, st = real(windows, predicted, polarity, **kw)
+        if calls["n"] == bad_frame and len(cen) == len(pos):  # main pass of that frame
+            cen[victim] += [0.0, PITCH]  # the neighbour to the right
+        return cen, area, st
+
+    monkeypatch.setattr(sp, "ptv_centroids", corrupt)
+    ds = HybridTracker(progress=False).track(frames, start_ds(pos, rows, cols))
+    st = ds.status.values
+    assert st[bad_frame, victim] == T.corrected
+    others = np.ones_like(st, bool)
+    others[bad_frame, victim] = False
+    assert (st[others] == T.tracked).all()
+    eu, ev = errors(ds, truth)
+    assert_allclose(eu, 0, atol=0.01)
+    assert_allclose(ev, 0, atol=0.01)
+
+
+def test_flash_and_dark_frames_flagged_tracking_continues(grid, rng):
+    pos, rows, cols, _ = grid
+    step = np.array([0.5, -0.3])
+    truth = np.stack([pos + t * step for t in range(7)])
+    frames = [render(c, noise=0.5, rng=rng) for c in truth]
+    frames[2] = np.full(SHAPE, 255.0)  # flash: saturated everywhere
+    frames[4] = frames[4] * 0.01 + rng.normal(0, 0.5, SHAPE)  # dark frame
+    ds = HybridTracker(progress=False).track(frames, start_ds(pos, rows, cols))
+    fs = ds.frame_status.values
+    assert fs.tolist() == [F.ok, F.ok, F.flash, F.ok, F.dark, F.ok, F.ok]
+    st = ds.status.values
+    assert (st[[2, 4]] == T.lost).all()
+    assert np.isnan(ds.u.values[[2, 4]]).all()
+    good = [0, 1, 3, 5, 6]
+    assert (st[good] == T.tracked).all()
+    eu, ev = errors(ds, truth)
+    assert_allclose(eu[good], 0, atol=0.01)
+    assert_allclose(ev[good], 0, atol=0.01)
+
+
+def test_occluded_target_is_predicted_then_found_again(grid, rng):
+    pos, rows, cols, _ = grid
+    step = np.array([0.45, 0.3])
+    truth = np.stack([pos + t * step for t in range(6)])
+    hidden = 7
+    frames = []
+    for t, c in enumerate(truth):
+        keep = np.arange(len(pos)) != hidden if t == 3 else slice(None)
+        frames.append(render(c[keep], noise=0.5, rng=rng))
+    ds = HybridTracker(progress=False).track(frames, start_ds(pos, rows, cols))
+    st = ds.status.values
+    assert st[3, hidden] == T.predicted
+    # not a measurement, but the neighbours' motion: right for a uniform translation
+    assert abs(ds.u.values[3, hidden] - truth[3, hidden, 1]) < 0.05
+    assert np.isnan(ds.zncc.values[3, hidden])
+    assert (st[4:, hidden] == T.tracked).all()
+    eu, _ = errors(ds, truth)
+    assert np.abs(eu[4:, hidden]).max() < 0.01
+
+
+def test_target_leaving_the_image_is_out_of_view(rng):
+    pos = np.array([[90.0, 30.0], [90.0, 90.0], [90.0, 150.0], [60.0, 90.0], [120.0, 90.0]])
+    step = np.array([0.0, 6.0])  # everything moves right; the rightmost dot leaves
+    truth = np.stack([pos + t * step for t in range(6)])
+    frames = [render(c, noise=0.5, rng=rng) for c in truth]
+    ds = HybridTracker(progress=False).track(frames, start_ds(pos, np.zeros(5), np.arange(5)))
+    st = ds.status.values
+    assert st[-1, 2] == T.out_of_view and np.isnan(ds.u.values[-1, 2])
+    assert (st[:, [0, 1, 3, 4]] == T.tracked).all()
+
+
+def test_output_metadata(grid):
+    pos, rows, cols, _ = grid
+    frames = [render(pos)] * 2
+    ds = HybridTracker(progress=False).track(frames, start_ds(pos, rows, cols), times=[0.0, 10.0])
+    assert ds.u.dims == ("time", "target")
+    assert ds.u.attrs["units"] == "pixel" and ds.zncc.attrs["units"] == "1"
+    assert ds.status.attrs["flag_meanings"] == " ".join(T.meanings)
+    assert ds.frame_status.attrs["flag_meanings"] == " ".join(F.meanings)
+    assert_allclose(ds.row.values, rows)
+    assert_allclose(ds.col.values, cols)
+    assert_allclose(ds.time.values, [0.0, 10.0])
+    assert_allclose(ds.u.values[0], pos[:, 1])
+
+
+def test_frames_from_paths_and_dask(grid, tmp_path, rng):
+    pos, rows, cols, _ = grid
+    truth = np.stack([pos + t * np.array([0.4, 0.7]) for t in range(3)])
+    imgs = [np.clip(np.rint(render(c)), 0, 255).astype(np.uint8) for c in truth]
+    paths = []
+    for i, im in enumerate(imgs):
+        p = tmp_path / f"f{i}.png"
+        cv2.imwrite(str(p), np.dstack([im] * 3))  # colour file, read back as greyscale
+        paths.append(p)
+    start = start_ds(pos, rows, cols)
+    a = HybridTracker(progress=False).track(paths, start)
+    b = HybridTracker(progress=False).track(np.stack(imgs), start)
+    assert_allclose(a.u.values, b.u.values, rtol=0, atol=1e-9)
+    eu, ev = errors(a, truth)
+    assert np.abs(eu).max() < 0.02 and np.abs(ev).max() < 0.02  # 8-bit rounding
+    da = pytest.importorskip("dask.array")
+    c = HybridTracker(progress=False).track(
+        da.from_array(np.stack(imgs), chunks=(1, 90, 90)), start
+    )
+    assert_allclose(c.u.values, b.u.values, rtol=0, atol=1e-9)
+
+
+def test_progress_bar_can_be_switched_off(grid, capsys):
+    pos, rows, cols, _ = grid
+    frames = [render(pos)] * 3
+    HybridTracker(progress=False).track(frames, start_ds(pos, rows, cols))
+    assert capsys.readouterr().err == ""
+    HybridTracker(progress=True).track(frames, start_ds(pos, rows, cols))
+    assert "tracking" in capsys.readouterr().err
+
+
+def test_bad_inputs_raise_clear_errors(grid, tmp_path):
+    pos, rows, cols, _ = grid
+    start = start_ds(pos, rows, cols)
+    img = render(pos)
+    tr = HybridTracker(progress=False)
+    with pytest.raises(ValueError, match="method must be one of"):
+        HybridTracker("sad")
+    with pytest.raises(ValueError, match="template must be one of"):
+        HybridTracker(template="first")
+    with pytest.raises(ValueError, match="search"):
+        HybridTracker(search=0)
+    with pytest.raises(ValueError, match="2D greyscale"):
+        tr.track([np.dstack([img] * 3)], start)
+    with pytest.raises(TrackingError, match="same size"):
+        tr.track([img, img[:-10]], start)
+    with pytest.raises(ValueError, match="no targets"):
+        tr.track([img], start.isel(target=slice(0, 0)))
+    with pytest.raises(ValueError, match="NaN"):
+        tr.track([img], start.assign(u=start.u.where(start.target != 3)))
+    with pytest.raises(TypeError, match="sequence"):
+        tr.track(img.tolist()[0][0], start)
+    with pytest.raises(ValueError, match=r"\(time, height, width\)"):
+        tr.track(img, start)
+    with pytest.raises(ValueError, match="empty"):
+        tr.track([], start)
+    with pytest.raises(TypeError, match=r"xarray\.Dataset"):
+        tr.track([img], {"u": pos[:, 1]})
+    bad = tmp_path / "broken.jpg"
+    bad.write_bytes(b"not a jpeg")
+    with pytest.raises(ImageReadError, match=r"broken\.jpg"):
+        tr.track([img, bad], start)
+
+
+def test_repr_and_no_state_between_calls(grid):
+    pos, rows, cols, _ = grid
+    tr = HybridTracker("biquadratic", template="auto", progress=False)
+    assert repr(tr).startswith("HybridTracker('biquadratic', template='auto'")
+    frames = [render(pos), render(pos + 0.3)]
+    a = tr.track(frames, start_ds(pos, rows, cols))
+    b = tr.track(frames, start_ds(pos, rows, cols))
+    xr.testing.assert_identical(a, b)
