@@ -51,7 +51,7 @@ from stereotriax._validation import check_choice
 from stereotriax.errors import ImageReadError, TrackingError
 from stereotriax.vocabulary import STATUS, annotate
 
-__all__ = ["HybridTracker"]
+__all__ = ["HybridTracker", "TrackingSession"]
 
 log = logging.getLogger(__name__)
 
@@ -347,50 +347,35 @@ class HybridTracker:
         n_t = len(src)
         if n_t == 0:
             raise ValueError("frames is empty; give at least the frame start was detected on")
-        pos0, area, coords = self._check_start(start)
         if times is None:
             times = np.arange(n_t)
         times = np.asarray(times)
         if times.shape != (n_t,):
             raise ValueError(f"times must have shape ({n_t},) like frames; got {times.shape}")
-        first = src[0]
-        run = _Run(self, first, pos0, area)
-        n = len(pos0)
-        u = np.full((n_t, n), np.nan)
-        v = np.full((n_t, n), np.nan)
-        zn = np.full((n_t, n), np.nan)
-        st = np.full((n_t, n), _T.lost, np.int8)
-        fs = np.zeros(n_t, np.int8)
-        u[0], v[0], zn[0], st[0] = run.first_frame()
-        bar = tqdm(range(1, n_t), disable=not self.progress, desc="tracking", unit="frame")
-        for t in bar:
-            img = src[t]
-            if img.shape != first.shape:
-                raise TrackingError(
-                    f"frame {t} has shape {img.shape} but frame 0 has {first.shape}; all "
-                    "frames of a series must have the same size"
-                )
-            fs[t], pos, zn[t], st[t] = run.step(img, t)
-            v[t], u[t] = pos[:, 0], pos[:, 1]
-        bar.close()
-        ds = xr.Dataset(
-            {
-                "u": (("time", "target"), u),
-                "v": (("time", "target"), v),
-                "zncc": (("time", "target"), zn),
-                "status": (("time", "target"), st),
-                "frame_status": ("time", fs),
-            },
-            coords={"time": times, **coords},
-        )
-        ds.attrs.update(
-            method=self.method,
-            template=self.template,
-            subset_radius=run.radius,
-            search=self.search,
-            tracker=repr(self),
-        )
-        return annotate(ds, status=_T, frame_status=_F)
+        session = self.session(src[0], start)
+        return session._collect(src, range(1, n_t), times, with_first=True)
+
+    def session(self, first_frame, start: xr.Dataset) -> TrackingSession:
+        """Start tracking ``start``'s targets from ``first_frame``, to go on in chunks.
+
+        :meth:`track` is one session run over a whole series. A session instead keeps
+        the tracking state (positions, velocities, templates) between calls of
+        :meth:`TrackingSession.advance`, and can be pickled between them: a long run
+        checkpointed after every chunk resumes exactly where it stopped, with results
+        identical to a run that never stopped.
+
+        Parameters
+        ----------
+        first_frame : (H, W) array or image path
+            The frame ``start`` was detected on.
+        start : xarray.Dataset
+            As for :meth:`track`.
+
+        Returns
+        -------
+        TrackingSession
+        """
+        return TrackingSession(self, _Frames([first_frame])[0], start)
 
     # -- helpers ---------------------------------------------------------------------
 
@@ -420,6 +405,105 @@ class HybridTracker:
             if name in start.coords or name in start:
                 coords[name] = ("target", np.asarray(start[name].values))
         return pos, area, coords
+
+
+class TrackingSession:
+    """The running state of one tracked series; see :meth:`HybridTracker.session`.
+
+    Attributes
+    ----------
+    frames_done : int
+        Frames tracked so far, the first frame included.
+    """
+
+    def __init__(self, tracker: HybridTracker, first: np.ndarray, start: xr.Dataset):
+        pos0, area, coords = tracker._check_start(start)
+        self.tracker = tracker
+        self.coords = coords
+        self.shape = first.shape
+        self._run = _Run(tracker, first, pos0, area)
+        self._first = self._run.first_frame()
+        self._run.first = None  # frame 0 is not needed again: keep checkpoints small
+        self.frames_done = 1
+
+    def __repr__(self) -> str:
+        return (
+            f"TrackingSession({self._run.n} targets, {self.frames_done} frames done, "
+            f"{self.tracker!r})"
+        )
+
+    def first(self, time=0) -> xr.Dataset:
+        """The first frame's result (``time`` dimension of length 1)."""
+        return self._collect(_Frames([]), range(0), np.asarray([time]), with_first=True)
+
+    def advance(self, frames, times=None) -> xr.Dataset:
+        """Track the frames that follow those done so far.
+
+        Parameters
+        ----------
+        frames : sequence of (H, W) arrays or image paths, or a (T, H, W) array
+            The next frames of the series.
+        times : (T,) array, optional
+            Their ``time`` coordinate; default their frame index in the series.
+
+        Returns
+        -------
+        xarray.Dataset
+            As :meth:`HybridTracker.track`, over these frames only.
+        """
+        src = _Frames(frames)
+        n_t = len(src)
+        if times is None:
+            times = np.arange(self.frames_done, self.frames_done + n_t)
+        times = np.asarray(times)
+        if times.shape != (n_t,):
+            raise ValueError(f"times must have shape ({n_t},) like frames; got {times.shape}")
+        return self._collect(src, range(n_t), times, with_first=False)
+
+    def _collect(self, src, indices, times, *, with_first: bool) -> xr.Dataset:
+        run = self._run
+        n = run.n
+        n_t = len(indices) + int(with_first)
+        u = np.full((n_t, n), np.nan)
+        v = np.full((n_t, n), np.nan)
+        zn = np.full((n_t, n), np.nan)
+        st = np.full((n_t, n), _T.lost, np.int8)
+        fs = np.zeros(n_t, np.int8)
+        k0 = 0
+        if with_first:
+            u[0], v[0], zn[0], st[0] = self._first
+            k0 = 1
+        bar = tqdm(indices, disable=not self.tracker.progress, desc="tracking", unit="frame")
+        for k, i in enumerate(bar, start=k0):
+            img = src[i]
+            if img.shape != self.shape:
+                raise TrackingError(
+                    f"frame {self.frames_done} has shape {img.shape} but frame 0 has "
+                    f"{self.shape}; all frames of a series must have the same size"
+                )
+            fs[k], pos, zn[k], st[k] = run.step(img, self.frames_done)
+            v[k], u[k] = pos[:, 0], pos[:, 1]
+            self.frames_done += 1
+        bar.close()
+        ds = xr.Dataset(
+            {
+                "u": (("time", "target"), u),
+                "v": (("time", "target"), v),
+                "zncc": (("time", "target"), zn),
+                "status": (("time", "target"), st),
+                "frame_status": ("time", fs),
+            },
+            coords={"time": times, **self.coords},
+        )
+        cfg = self.tracker
+        ds.attrs.update(
+            method=cfg.method,
+            template=cfg.template,
+            subset_radius=run.radius,
+            search=cfg.search,
+            tracker=repr(cfg),
+        )
+        return annotate(ds, status=_T, frame_status=_F)
 
 
 class _Run:
