@@ -118,6 +118,14 @@ def _neighbour_prediction(pos, disp, good, nbr):
     a tiny ridge on ``B`` so that collinear neighbours (a single row of dots) still
     give the intercept.
     """
+    coef, valid = _neighbour_affine(pos, disp, good, nbr)
+    pred = coef[:, 0, :]
+    pred[~valid] = np.nan
+    return pred, valid
+
+
+def _neighbour_affine(pos, disp, good, nbr):
+    """Coefficients ``(n, 3, 2)`` of ``d = a + B (x_j - x_i)`` (rows a, B) and valid."""
     dx = pos[nbr] - pos[:, None, :]  # (n, k, 2)
     w = good[nbr].astype(np.float64)
     dj = np.where(good[nbr][..., None], disp[nbr], 0.0)
@@ -129,10 +137,7 @@ def _neighbour_prediction(pos, disp, good, nbr):
     b = np.einsum("nk,nki,nkj->nij", w, x, dj)
     valid = w.sum(axis=1) >= 3
     a[~valid] = np.eye(3)
-    coef = np.linalg.solve(a, b)
-    pred = coef[:, 0, :]
-    pred[~valid] = np.nan
-    return pred, valid
+    return np.linalg.solve(a, b), valid
 
 
 def _masked_median(x, mask):
@@ -432,6 +437,54 @@ class TrackingSession:
             f"{self.tracker!r})"
         )
 
+    def reseeded(self, u, v, frame_index: int) -> TrackingSession:
+        """A copy that goes on at ``frame_index`` from positions ``u, v`` (pixel).
+
+        For series split into independent time chunks: the copy keeps this session's
+        templates (from frame 0 when this session is fresh) and starts the chunk at the
+        given positions, e.g. a detection of the chunk's first frame (the coarse pass).
+        Targets with NaN seeds are placed by the local affine motion of their seeded
+        neighbours; the dots' initial shape change (the affine warp) is estimated the
+        same way, so the correlation starts close at large strain too.
+
+        Parameters
+        ----------
+        u, v : (n_target,) arrays
+            Seed positions in frame ``frame_index``, NaN where unknown.
+        frame_index : int
+            Index in the series of the next frame :meth:`advance` will be given.
+        """
+        import copy
+
+        run = self._run
+        seed = np.stack([np.asarray(v, float), np.asarray(u, float)], axis=1)
+        if seed.shape != (run.n, 2):
+            raise ValueError(f"u and v must have shape ({run.n},); got {seed.shape[:1]}")
+        if int(frame_index) != frame_index or frame_index < 1:
+            raise ValueError(f"frame_index must be an integer >= 1; got {frame_index!r}")
+        good = np.isfinite(seed).all(axis=1)
+        if good.sum() < 3:
+            raise TrackingError("fewer than three seeded targets: cannot start the chunk")
+        new = copy.deepcopy(self)
+        nrun = new._run
+        disp = np.where(good[:, None], seed - run.pos0, 0.0)
+        if run.nbr is not None:
+            coef, valid = _neighbour_affine(run.pos0, disp, good, run.nbr)
+            fill = ~good & valid
+            seed[fill] = run.pos0[fill] + coef[fill, 0, :]
+            grad = np.where(valid[:, None, None], coef[:, 1:, :], 0.0)  # d(dv, du)/d(row, col)
+            nrun.affine = np.stack(
+                [grad[:, 1, 1], grad[:, 0, 1], grad[:, 1, 0], grad[:, 0, 0]], axis=1
+            )
+        placed = np.isfinite(seed).all(axis=1)
+        nrun.pos = np.where(placed[:, None], seed, run.pos0)
+        nrun.vel = np.zeros_like(run.vel)
+        nrun.t_last = np.full_like(run.t_last, int(frame_index) - 1)
+        nrun.visible = run.visible & placed
+        nrun.reseeded = True
+        new.frames_done = int(frame_index)
+        return new
+
     def first(self, time=0) -> xr.Dataset:
         """The first frame's result (``time`` dimension of length 1)."""
         return self._collect(_Frames([]), range(0), np.asarray([time]), with_first=True)
@@ -701,7 +754,11 @@ class _Run:
         oov = ~inside | ~self.visible
         disp = pos - self.pos
         bad = ~ok & ~oov
-        if self.nbr is not None:
+        # just after a reseed the "motion" is the seed's own error, not a motion the
+        # neighbours could vouch for: the labelled seeds stand in for that check once
+        reseeded = getattr(self, "reseeded", False)
+        self.reseeded = False
+        if self.nbr is not None and not reseeded:
             # compare motion per frame: targets may have missed different frames
             out, rpred, valid = _mistracks(
                 self.pos, disp / gap, ok & ~oov, self.nbr, cfg.mistrack_tol / gap[:, 0]

@@ -365,3 +365,25 @@ def test_session_in_chunks_with_a_pickled_checkpoint_equals_one_call(grid, rng, 
     parts.append(session.advance(frames[4:], times=np.arange(4, 9)))
     assert session.frames_done == 9
     xr.testing.assert_identical(xr.concat(parts, "time"), whole)
+
+
+def test_reseeded_session_tracks_an_independent_time_chunk(grid, rng):
+    pos, rows, cols, _ = grid
+    n_t = 8
+    stretch = np.linspace(0, 0.08, n_t)  # up to 8 % vertical stretch about the centre
+    centre = pos.mean(0)
+    truth = [centre + (pos - centre) * [1 + e, 1 - 0.5 * e] + [3 * e * 10, 0] for e in stretch]
+    affs = [np.diag([1 + e, 1 - 0.5 * e]) for e in stretch]
+    frames = [render(p, affine=a, noise=1.0, rng=rng) for p, a in zip(truth, affs, strict=True)]
+    tracker = HybridTracker(progress=False)
+    whole = tracker.track(frames, start_ds(pos, rows, cols))
+    fresh = tracker.session(frames[0], start_ds(pos, rows, cols))
+    seed = truth[5] + rng.normal(0, 0.3, pos.shape)  # a PTV-grade coarse pass
+    seed[3] = np.nan  # one target the coarse pass missed
+    chunk = fresh.reseeded(seed[:, 1], seed[:, 0], 5).advance(frames[5:], times=np.arange(5, 8))
+    assert (chunk.status.values == T.tracked).all()
+    for t in range(3):
+        assert_allclose(chunk.u.values[t], whole.u.values[5 + t], atol=0.02)
+        assert_allclose(chunk.v.values[t], whole.v.values[5 + t], atol=0.02)
+    with pytest.raises(ValueError, match="frame_index"):
+        fresh.reseeded(seed[:, 1], seed[:, 0], 0)
