@@ -436,3 +436,23 @@ def test_noise_rejects_bad_parameters():
         CameraNoise(jpeg_quality=0)
     with pytest.raises(TypeError, match="Generator"):
         CameraNoise().apply(np.zeros((4, 4)), rng=1)
+
+
+@pytest.mark.parametrize("shift", [0.1, 0.25, 0.5])
+def test_shift_image_moves_a_blob_by_exactly_the_drift(shift, rng):
+    yy, xx = np.mgrid[0:64, 0:64].astype(float)
+    blob = np.exp(-((xx - 31.3) ** 2 + (yy - 30.8) ** 2) / (2 * 2.0**2))
+    noise = CameraNoise(
+        full_well=np.inf,
+        read_noise=0.0,
+        quantise=False,
+        jpeg_quality=None,
+        drift_rate=(shift * 3600.0, -shift * 3600.0),
+    )
+    out = noise.apply(blob, rng=rng, time=1.0, shift_image=True) / 255.0
+
+    def centroid(img):
+        return (img * xx).sum() / img.sum(), (img * yy).sum() / img.sum()
+
+    (u0, v0), (u1, v1) = centroid(blob), centroid(out)
+    assert abs((u1 - u0) - shift) < 2e-3 and abs((v1 - v0) + shift) < 2e-3
