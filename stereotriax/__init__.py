@@ -35,6 +35,12 @@ _LAZY = {
     "triangulate": "stereotriax.triangulate",
     "Triangulation": "stereotriax.triangulate",
     "HybridTracker": "stereotriax.tracking",
+    "TrackingSession": "stereotriax.tracking",
+    "TargetGrid": "stereotriax.targets",
+    "StrainMesh": "stereotriax.strain",
+    "Face": "stereotriax.rig",
+    "Test": "stereotriax.rig",
+    "Measurement": "stereotriax.rig",
 }
 
 __all__ = [
@@ -42,14 +48,21 @@ __all__ = [
     "CalibrationReport",
     "ConfigurationError",
     "DetectionError",
+    "Face",
     "FlatWindow",
-    "HybridTracker",
     "GeometryError",
+    "HybridTracker",
     "ImageReadError",
+    "Measurement",
     "PinholeCamera",
     "RefractiveCell",
     "StereotriaxError",
+    "StrainMesh",
+    "TargetGrid",
+    "Test",
     "TrackingError",
+    "TrackingSession",
+    "Triangulation",
     "__version__",
     "triangulate",
 ]
@@ -57,7 +70,11 @@ __all__ = [
 if TYPE_CHECKING:  # pragma: no cover
     from stereotriax.camera import CalibrationReport, PinholeCamera
     from stereotriax.refraction import FlatWindow, RefractiveCell
-    from stereotriax.triangulate import triangulate
+    from stereotriax.rig import Face, Measurement, Test
+    from stereotriax.strain import StrainMesh
+    from stereotriax.targets import TargetGrid
+    from stereotriax.tracking import HybridTracker, TrackingSession
+    from stereotriax.triangulate import Triangulation, triangulate
 
 
 def __getattr__(name: str):

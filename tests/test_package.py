@@ -73,3 +73,9 @@ def test_annotate_restores_attrs_after_arithmetic():
 def test_make_dataarray_rejects_unregistered_names():
     with pytest.raises(KeyError, match="VARIABLES"):
         vocabulary.make_dataarray("not_registered", [1.0], ("target",))
+
+
+def test_every_public_name_resolves():
+    for name in stereotriax.__all__:
+        assert getattr(stereotriax, name) is not None, name
+    assert set(stereotriax._LAZY) <= set(stereotriax.__all__)
