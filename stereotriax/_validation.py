@@ -13,6 +13,8 @@ def as_points(name: str, value, width: int, *, allow_nan: bool = False) -> np.nd
     Raises ``ValueError`` naming ``name`` when the shape is wrong, or when values
     are not finite (NaN allowed only with ``allow_nan``; inf never).
     """
+    if np.iscomplexobj(value):
+        raise TypeError(f"{name} must be real; got complex values")
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:

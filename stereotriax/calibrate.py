@@ -230,6 +230,8 @@ def calibrate_planar_views(
         img.append(uv.astype(np.float32).reshape(-1, 1, 2))
     fl = _flags(flags)
     w, h = (int(s) for s in size)
+    if w <= 0 or h <= 0:
+        raise ValueError(f"size must be the image (width, height) in pixels; got {size}")
     K0 = None
     if fl & cv2.CALIB_FIX_ASPECT_RATIO:
         K0 = np.eye(3)
@@ -237,6 +239,16 @@ def calibrate_planar_views(
     rms, K, dist, rvecs, tvecs, _, _, per_view = cv2.calibrateCameraExtended(
         obj, img, (w, h), K0, None, flags=fl, criteria=crit
     )
+    # views of a plane that are all (nearly) parallel leave the focal length free
+    # (Zhang's method needs the plane at different tilts): refuse rather than guess
+    normals = np.array([cv2.Rodrigues(np.asarray(r, float))[0][:, 2] for r in rvecs])
+    spread = np.degrees(np.arccos(np.clip(np.abs(normals @ normals.T).min(), 0.0, 1.0)))
+    if spread < 5.0:
+        raise CalibrationError(
+            f"the views of the planar target are (nearly) parallel (largest angle between "
+            f"them {spread:.1f} deg): the focal length is not determined; photograph the "
+            "target tilted by 20-45 degrees in different directions"
+        )
     cams = tuple(
         PinholeCamera.from_opencv(K, dist.ravel(), r, t, size=(w, h))
         for r, t in zip(rvecs, tvecs, strict=True)

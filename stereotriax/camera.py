@@ -811,6 +811,15 @@ class PinholeCamera:
         if not f_scale > 0:
             raise ValueError(f"f_scale must be positive (pixel); got {f_scale}")
         uv, xyz = _check_correspondences(uv, xyz, check_geometry=False)
+        sv = np.linalg.svd(xyz - xyz.mean(axis=0), compute_uv=False)
+        if sv[0] == 0 or sv[2] < 1e-9 * sv[0]:
+            raise CalibrationError(
+                "refine fits the intrinsics, which coplanar (or collinear) targets seen in "
+                "one view do not determine (the focal length trades off against the "
+                "distance): add targets off the plane, or calibrate the intrinsics from "
+                "several planar views (calibrate.calibrate_planar_views) and the pose with "
+                "calibrate.calibrate_from_targets(intrinsics=...)"
+            )
         n = len(uv)
         free_dist = DISTORTION_MODELS[distortion]
         names: list[str] = ["f"] if fix_aspect else ["fx", "fy"]

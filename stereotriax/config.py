@@ -36,6 +36,7 @@ Example (paths are relative to the configuration file)::
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,6 +48,8 @@ from stereotriax.errors import ConfigurationError
 __all__ = ["RunConfig", "load_config", "run_config"]
 
 _SECTIONS = {"output", "grid", "tracker", "test", "faces"}
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -162,6 +165,11 @@ def _frame_times(series: dict) -> np.ndarray:
     times = {c: s.times for c, s in series.items()}
     first = next(iter(times.values()))
     if np.isnat(first).any():
+        log.warning(
+            "camera %s: some images carry no EXIF time; frames are timed by their index "
+            "(1 s apart): align the test log by hand",
+            next(iter(times)),
+        )
         return np.arange(len(first), dtype=float)
     t0 = first[0]
     ref = (first - t0) / np.timedelta64(1, "s")

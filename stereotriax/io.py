@@ -165,7 +165,7 @@ def write_jpeg(
     from PIL import Image
 
     image = np.asarray(image)
-    if image.dtype != np.uint8 or image.ndim not in (2, 3):
+    if image.dtype != np.uint8 or image.ndim not in (2, 3) or image.shape[2:] not in ((), (3,)):
         raise ValueError(
             f"image must be uint8 of shape (h, w) or (h, w, 3); got {image.dtype} {image.shape}"
         )
@@ -318,6 +318,11 @@ def load_cameras(path: str | os.PathLike) -> dict:
         raise ConfigurationError(
             f"{str(path)!r} is not a stereotriax calibration file (no 'format' key)"
         )
+    if not isinstance(doc.get("cameras"), dict):
+        raise ConfigurationError(
+            f"calibration file {str(path)!r} has no 'cameras' table; write it with "
+            "stereotriax.io.save_cameras"
+        )
     return {name: PinholeCamera.from_dict(d) for name, d in doc["cameras"].items()}
 
 
@@ -355,11 +360,17 @@ def open_results(path: str | os.PathLike, *, format: str | None = None) -> xr.Da
     if not path.exists():
         raise FileNotFoundError(f"results file {str(path)!r} does not exist")
     fmt = _format(path, format)
-    if fmt == "netcdf":
-        with xr.open_dataset(path, engine="h5netcdf") as ds:
+    try:
+        if fmt == "netcdf":
+            with xr.open_dataset(path, engine="h5netcdf") as ds:
+                return ds.load()
+        with xr.open_zarr(path, consolidated=True) as ds:
             return ds.load()
-    with xr.open_zarr(path, consolidated=True) as ds:
-        return ds.load()
+    except (OSError, ValueError, KeyError) as exc:
+        raise ImageReadError(
+            f"cannot read results file {str(path)!r} as {fmt}: {exc}; it is corrupt or "
+            "not written by write_results (delete it and write it again)"
+        ) from exc
 
 
 # --- configuration -----------------------------------------------------------------

@@ -368,6 +368,7 @@ def _chunked_trace(
 
 def _camera_frame(camera) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
     """``(R, t, centre, fx, fy)`` of a pinhole camera as float arrays."""
+    _check_camera(camera)
     R = np.asarray(camera.R, dtype=np.float64)
     t = np.asarray(camera.t, dtype=np.float64)
     return R, t, -R.T @ t, float(camera.fx), float(camera.fy)
@@ -585,7 +586,15 @@ def _check_project_args(tol: float, max_iter: int) -> None:
         raise ValueError(f"max_iter must be a positive integer; got {max_iter!r}")
 
 
+def _check_camera(camera) -> None:
+    if not all(hasattr(camera, a) for a in ("R", "t", "fx", "fy", "rays", "project")):
+        raise TypeError(
+            f"camera must be a PinholeCamera (stereotriax.camera); got {type(camera).__name__}"
+        )
+
+
 def _camera_rays(camera, uv) -> tuple[np.ndarray, np.ndarray]:
+    _check_camera(camera)
     uv = as_points("uv", uv, 2, allow_nan=True)
     return camera.rays(uv)
 

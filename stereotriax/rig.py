@@ -30,6 +30,7 @@ import xarray as xr
 
 from stereotriax import assess, io
 from stereotriax.camera import PinholeCamera
+from stereotriax.errors import ImageReadError
 from stereotriax.strain import StrainMesh, regression_axial_strain
 from stereotriax.targets import TargetGrid
 from stereotriax.tracking import HybridTracker
@@ -219,9 +220,15 @@ class Measurement:
             with xr.open_dataset(path, engine="h5netcdf", group=group) as ds:
                 return ds.load()
 
-        with h5py.File(path, "r") as h5:
-            groups = set(h5.keys())
-            cams = list(h5["tracks"].keys()) if "tracks" in h5 else []
+        try:
+            with h5py.File(path, "r") as h5:
+                groups = set(h5.keys())
+                cams = list(h5["tracks"].keys()) if "tracks" in h5 else []
+        except OSError as exc:
+            raise ImageReadError(
+                f"results file {str(path)!r} is corrupt or not a stereotriax results file "
+                f"({exc}); write it again"
+            ) from exc
         parts = {name: load(name) if name in groups else None for name in cls._GROUPS}
         tracks = {cam: load(f"tracks/{cam}") for cam in cams}
         return cls(points=load(), tracks=tracks, **parts)
@@ -421,6 +428,11 @@ class Test:
         times = np.arange(n, dtype=float) if times is None else np.asarray(times)
         if times.shape != (n,):
             raise ValueError(f"times must have shape ({n},); got {times.shape}")
+        if n > 1 and not np.all(times[1:] > times[:-1]):
+            raise ValueError(
+                "times must be strictly increasing, one per frame; duplicated or "
+                "out-of-order times (check the EXIF clocks and the file order)"
+            )
         ckpt = None
         if checkpoint is not None:
             ckpt = Path(checkpoint)

@@ -96,6 +96,10 @@ def _check_points(points, name: str = "points") -> xr.Dataset:
                 f"{name}[{v!r}] must have dims ('time', 'face', 'target'); got "
                 f"{points[v].dims}. Add a missing dim with .expand_dims(...)"
             )
+        if np.isinf(points[v].values).any():
+            raise ValueError(
+                f"{name}[{v!r}] contains inf; mark targets that were not measured with NaN"
+            )
     for c in ("row", "col"):
         if c not in points.coords or points[c].dims != ("target",):
             raise ValueError(f"{name} needs the integer coordinate {c!r} over 'target'")
@@ -859,7 +863,10 @@ def regression_axial_strain(
     dy = dyds["dy"].values  # (T, F, N)
     y0 = dyds["Y0"].values  # (F, N)
     if height is None:
-        lo, hi = np.nanmin(y0), np.nanmax(y0)
+        if not np.isfinite(y0).any():  # no target at all: every regression is NaN
+            lo, hi = np.nan, np.nan
+        else:
+            lo, hi = np.nanmin(y0), np.nanmax(y0)
     else:
         lo, hi = (float(h) for h in height)
         if not hi > lo:

@@ -40,7 +40,6 @@ import math
 import os
 from collections.abc import Sequence
 
-import cv2
 import numpy as np
 import xarray as xr
 from scipy.spatial import cKDTree
@@ -89,13 +88,13 @@ class _Frames:
         if self._dask:
             item = item.compute()
         if isinstance(item, (str, os.PathLike)):
-            img = cv2.imread(os.fspath(item), cv2.IMREAD_GRAYSCALE)
-            if img is None:
-                raise ImageReadError(
-                    f"frame {i}: cannot read image {os.fspath(item)!r} (missing, truncated or "
-                    "not an image format OpenCV decodes)"
-                )
-            return img
+            # io.read_image refuses truncated JPEGs, which OpenCV fills with grey
+            from stereotriax.io import read_image
+
+            try:
+                return read_image(item, grey=True)
+            except ImageReadError as exc:
+                raise ImageReadError(f"frame {i}: {exc}") from exc
         arr = np.asarray(item)
         if arr.ndim != 2:
             raise ValueError(

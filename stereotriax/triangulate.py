@@ -25,6 +25,7 @@ _OK = _FLAGS.ok
 _TOO_FEW = _FLAGS.too_few_views
 _PARALLEL = _FLAGS.parallel_rays
 _NOT_CONVERGED = _FLAGS.not_converged
+_BEHIND = _FLAGS.behind_camera
 _RAY_OK = STATUS["ray"].ok
 _CHUNK = 8192  # points per pass: keeps the working arrays in the CPU cache
 
@@ -227,6 +228,8 @@ def triangulate(
     ``X = [sum(I - d d^T)]^-1 sum (I - d d^T) c`` with unit ``d`` (ALGORITHMS.md).
     Views with NaN pixels or rays whose status is not ``ok`` are skipped while two
     or more remain; otherwise the point is NaN with status ``too_few_views``.
+    A point that lies behind a camera (or, through a cell, before a ray enters the
+    water) is NaN with status ``behind_camera``: rays are half-lines.
 
     Examples
     --------
@@ -336,6 +339,11 @@ def _triangulate_chunk(cameras, cells, flat, *, refine, min_angle, max_iter):
     status[too_few] = _TOO_FEW
     status[parallel] = _PARALLEL
     status[(status == _OK) & ~_finite3(X, 0)] = _PARALLEL  # singular normal equations
+    # rays are half-lines: a point behind a camera (or before the ray's start in the
+    # water) is no intersection of them, however small the miss distance
+    with np.errstate(invalid="ignore"):
+        ahead = np.einsum("kin,kin->kn", X[None] - origins, dirs)  # (N, n)
+    status[(status == _OK) & np.any(ok & ~(ahead > 0), axis=0)] = _BEHIND
 
     if refine and np.any(status == _OK):
         good = status == _OK

@@ -165,6 +165,11 @@ def read_test_log(
             f"{list(frame.columns)}. Pass columns={{our_name: 'its column'}} or map a "
             "quantity that was not recorded to None"
         )
+    if len(frame) < 2:
+        raise ValueError(
+            f"the test log has {len(frame)} row(s); it needs at least two samples to "
+            "interpolate between (check the file or the CSV options)"
+        )
     t = frame[wanted["time"]].to_numpy()
     if t.dtype == object:
         try:
@@ -186,6 +191,12 @@ def read_test_log(
             data[name] = ("time", pd.to_numeric(frame[col]).to_numpy(dtype=np.float64))
         except (ValueError, TypeError) as exc:
             raise ValueError(f"column {col!r} ({name}) is not numeric") from exc
+        if np.isinf(data[name][1]).any():
+            raise ValueError(
+                f"column {col!r} ({name}) contains inf (rows "
+                f"{np.flatnonzero(np.isinf(data[name][1]))[:10].tolist()}); replace "
+                "overflowed or invalid readings with NaN (an empty cell) first"
+            )
     data["elapsed"] = ("time", _time_seconds(t))
     ds = xr.Dataset(data, coords={"time": ("time", t, _time_attrs(t))})
     ds.attrs["source"] = str(source) if not isinstance(source, pd.DataFrame) else "DataFrame"
@@ -239,6 +250,8 @@ def align(log: xr.Dataset, times, *, max_gap: float | None = None) -> xr.Dataset
     steps = np.diff(sl)
     if max_gap is None:
         max_gap = 10.0 * float(np.median(steps)) if steps.size else np.inf
+    elif not float(max_gap) > 0:
+        raise ValueError(f"max_gap must be a positive time in seconds (or inf); got {max_gap!r}")
     status = np.full(sp.shape, _SA.ok, dtype=np.int8)
     outside = (sp < sl[0]) | (sp > sl[-1])
     status[outside] = _SA.outside_log
@@ -365,7 +378,14 @@ def q(axial_load, area):
     >>> float(q(1.0, 1000.0))
     1000.0
     """
-    return np.asarray(axial_load, dtype=float) * 1e6 / np.asarray(area, dtype=float)
+    area = np.asarray(area, dtype=float)
+    with np.errstate(invalid="ignore"):
+        if np.any(area <= 0) or np.isinf(area).any():
+            raise ValueError(
+                "area must be a positive finite cross-section in mm2 (NaN where unknown); "
+                f"got min {np.nanmin(area)!r}"
+            )
+    return np.asarray(axial_load, dtype=float) * 1e6 / area
 
 
 def p_eff(sigma1_eff, sigma3_eff):

@@ -204,7 +204,8 @@ STATUS: Final[dict[str, StatusFlags]] = {
     ),
     # triangulate
     "triangulation": StatusFlags(
-        "triangulation", ("ok", "too_few_views", "parallel_rays", "not_converged")
+        "triangulation",
+        ("ok", "too_few_views", "parallel_rays", "not_converged", "behind_camera"),
     ),
     # TargetGrid.detect
     "detection": StatusFlags("detection", ("ok", "unlabelled", "ambiguous")),

@@ -104,6 +104,8 @@ class TimeSeries:
             raise ValueError(
                 f"times and values must be 1-D of equal length; got {t.shape}, {v.shape}"
             )
+        if not (np.isfinite(t).all() and np.isfinite(v).all()):
+            raise ValueError("times and values must be finite (no NaN or inf)")
         if np.any(np.diff(t) < 0):
             raise ValueError("times must be non-decreasing")
         object.__setattr__(self, "times", t)
