@@ -20,3 +20,14 @@ def test_readme_keeps_both_commands():
         block = README.split(f"<!-- {marker} -->", 1)[1].split("```", 2)[1]
         assert block.startswith("bash\n") and block.strip().endswith(tail), marker
         assert "python3 -m venv" in block and "pip install" in block
+
+
+def test_quickstart_script_runs_and_measures_the_strain():
+    import numpy as np
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "quickstart.md").read_text()
+    block = re.findall(r"```python\n(.*?)```", text, flags=re.S)[0]
+    namespace = {}
+    exec(compile(block, "quickstart.md", "exec"), namespace)
+    eps = namespace["m"].axial["eps_a"].sel(domain="whole").values.ravel()
+    np.testing.assert_allclose(eps, [0.0, 1e-3, 2e-3, 3e-3], rtol=0, atol=3e-5)
