@@ -69,9 +69,16 @@ def strain_map(
         levels = 20
         if vmin is not None and vmax is not None:
             levels = np.linspace(vmin, vmax, 21)
+        from matplotlib.tri import Triangulation
+
+        tri = Triangulation(horizontal[ok], y0[ok])
+        # drop the long, thin triangles Delaunay adds along the hull: they would paint
+        # strain where there is no element
+        xy = np.stack([tri.x, tri.y], axis=1)[tri.triangles]  # (n_tri, 3, 2)
+        edges = np.linalg.norm(xy - np.roll(xy, 1, axis=1), axis=2).max(axis=1)
+        tri.set_mask(edges > 2.5 * np.median(edges))
         art = ax.tricontourf(
-            horizontal[ok],
-            y0[ok],
+            tri,
             value[ok],
             levels=levels,
             cmap=cmap,
