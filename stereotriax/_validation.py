@@ -13,11 +13,14 @@ def as_points(name: str, value, width: int, *, allow_nan: bool = False) -> np.nd
     Raises ``ValueError`` naming ``name`` when the shape is wrong, or when values
     are not finite (NaN allowed only with ``allow_nan``; inf never).
     """
-    if np.iscomplexobj(value):
-        raise TypeError(f"{name} must be real; got complex values")
     try:
-        arr = np.asarray(value, dtype=np.float64)
+        raw = np.asarray(value)
+        if np.iscomplexobj(raw):  # a cast would silently drop the imaginary part
+            raise TypeError(f"{name} must be real; got complex values")
+        arr = raw.astype(np.float64)
     except (TypeError, ValueError) as exc:
+        if "must be real" in str(exc):
+            raise
         raise TypeError(f"{name} must be numeric array-like of shape (..., {width})") from exc
     if arr.ndim == 0 or arr.shape[-1] != width:
         raise ValueError(f"{name} must have shape (..., {width}); got {arr.shape}")
