@@ -6,8 +6,9 @@ Gaussian noise, 8-bit, JPEG quality 95, moved by sub-pixel steps between frames.
 In the same run:
 
 * decode: ``cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)`` of the encoded frames;
-* tracking: ``HybridTracker(...).track`` on the decoded frames, per frame after the
-  first (the first frame builds the templates);
+* tracking: a ``HybridTracker(...).session`` set up on the first decoded frame (the
+  templates, timed apart as "setup") and ``advance``-d through the others, per frame
+  (a whole ``track`` call is this setup plus these frames);
 * full-frame detection: ``cv2.adaptiveThreshold`` (mean, block 151) +
   ``cv2.connectedComponentsWithStats``, and ``stereotriax.targets.find_blobs`` when
   present: what re-detecting every frame would cost.
@@ -115,15 +116,25 @@ def main(argv=None):
     rows = []
     for method, kw in (
         ("icgn", {}),
+        ("icgn", {"ptv": "always"}),  # the PTV step for every target, every frame
         ("icgn", {"order": 5}),
         ("biquadratic", {}),
     ):
         tr = HybridTracker(method, progress=False, **kw)
-        t1, _ = best_of(lambda tr=tr: tr.track(frames[:1], start), repeat=2)
-        tn, ds = best_of(lambda tr=tr: tr.track(frames, start), repeat=2)
-        per = (tn - t1) / (len(frames) - 1)
-        lost = int((ds.status.values[1:] != 0).sum())
-        name = f"{method}" + (f"(order={kw['order']})" if kw else "")
+        t1, _ = best_of(lambda tr=tr: tr.session(frames[0], start), repeat=2)
+        # the frames after the first, timed on their own: a session set up on frame 0
+        # (templates, untimed) advanced through the rest; the difference of two whole
+        # runs instead would carry the setup's timing noise into the per-frame figure
+        best = np.inf
+        for _ in range(3):
+            session = tr.session(frames[0], start)
+            t0 = time.process_time()
+            ds = session.advance(frames[1:])
+            best = min(best, time.process_time() - t0)
+        per = best / (len(frames) - 1)
+        lost = int((ds.status.values != 0).sum())
+        opts = ",".join(f"{k}={v}" for k, v in kw.items())
+        name = method + (f"({opts})" if opts else "")
         rows.append((name, per, t1, lost))
     # full-frame detection baselines
     img = frames[1]
@@ -156,10 +167,12 @@ def main(argv=None):
         from pyinstrument import Profiler
 
         prof = Profiler(interval=0.001)
+        session = HybridTracker(progress=False).session(frames[0], start)
         prof.start()
-        HybridTracker(progress=False).track(frames, start)
+        session.advance(frames[1:])
         prof.stop()
-        print("pyinstrument (wall clock), default tracker on all frames:")
+        print("pyinstrument (wall clock), default tracker on the frames after the first:")
+        print("(time inside the compiled kernels shows as their own root entries)")
         print(prof.output_text(unicode=False, color=False, show_all=False))
 
 

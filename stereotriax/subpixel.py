@@ -42,9 +42,12 @@ __all__ = [
     "fit_quadric_peak",
     "has_compiled_kernels",
     "icgn",
+    "icgn_image",
     "icgn_reference",
     "prefilter_windows",
     "ptv_centroids",
+    "window_origins",
+    "window_stats",
     "zncc_integer",
 ]
 
@@ -661,9 +664,6 @@ def icgn(
         todo &= np.asarray(active, bool)
     status[ref.status != OK] = ref.status[ref.status != OK]
     flat2d = coeffs.reshape(n * h, w)
-    rad = np.maximum(
-        np.sqrt(np.max(np.where(ref.weight > 0, ref.xi**2 + ref.eta**2, 0), axis=1)), 1
-    )
     lo, hi_r, hi_c = order // 2, h - 1 - (order // 2 + 1), w - 1 - (order // 2 + 1)
     rel = ref.center - np.asarray(origin, dtype=np.int64)  # subset centre in window
     if _use_numba(backend):
@@ -671,32 +671,14 @@ def icgn(
         loop = _kernels()[1]
         loop(
             f64(coeffs, dtype=np.float64),
-            f64(rel, dtype=np.float64),
-            f64(ref.xi),
-            f64(ref.eta),
-            f64(ref.weight),
-            f64(ref.f),
-            f64(ref.fnorm),
-            f64(ref.jac),
-            f64(ref.hess),
-            f64(ref.jsum),
-            f64(ref.jf),
-            f64(ref.scale),
-            f64(ref.basis),
-            f64(ref.keep),
-            f64(rad, dtype=np.float64),
-            p,
-            f64(todo),
-            int(order),
-            int(max_iter),
-            float(tol),
-            status,
-            zncc,
-            n_iter,
+            *_kernel_ref_args(ref, rel, p, todo, order, max_iter, tol, status, zncc, n_iter),
         )
         p[status != OK] = np.nan
         zncc[status != OK] = np.nan
         return p, zncc, status, n_iter
+    rad = np.maximum(
+        np.sqrt(np.max(np.where(ref.weight > 0, ref.xi**2 + ref.eta**2, 0), axis=1)), 1
+    )
     idx = np.flatnonzero(todo)
     for it in range(max_iter):
         if idx.size == 0:
@@ -759,6 +741,153 @@ def icgn(
     return p, zncc, status, n_iter
 
 
+def _kernel_ref_args(ref, rel, p, todo, order, max_iter, tol, status, zncc, n_iter):
+    """The arguments of the compiled IC-GN kernels after the image data."""
+    f64 = np.ascontiguousarray
+    return (
+        f64(rel, dtype=np.float64),
+        f64(ref.xi),
+        f64(ref.eta),
+        f64(ref.weight),
+        f64(ref.f),
+        f64(ref.fnorm),
+        f64(ref.jac),
+        f64(ref.hess),
+        f64(ref.jsum),
+        f64(ref.jf),
+        f64(ref.scale),
+        f64(ref.basis),
+        f64(ref.keep),
+        p,
+        f64(todo),
+        int(order),
+        int(max_iter),
+        float(tol),
+        status,
+        zncc,
+        n_iter,
+    )
+
+
+def window_origins(shape, centers: np.ndarray, half: int):
+    """Origins of the windows :func:`extract_windows` would cut, without cutting them.
+
+    ``(n, 2) int -> origin (n, 2) int, inside (n,) bool``, as :func:`extract_windows`.
+    """
+    h, w = shape
+    side = 2 * half + 1
+    if side > h or side > w:
+        raise ValueError(f"window side {side} is larger than the image {tuple(shape)}")
+    centers = np.asarray(centers, dtype=np.int64).reshape(-1, 2)
+    origin = centers - half
+    inside = (
+        (origin[:, 0] >= 0)
+        & (origin[:, 1] >= 0)
+        & (origin[:, 0] + side <= h)
+        & (origin[:, 1] + side <= w)
+    )
+    origin = np.stack(
+        [np.clip(origin[:, 0], 0, h - side), np.clip(origin[:, 1], 0, w - side)], axis=1
+    )
+    return origin, inside
+
+
+def window_stats(image: np.ndarray, origin: np.ndarray, half: int, *, backend: str = "auto"):
+    """Smallest, largest and mean value of each window, without a stack of windows.
+
+    ``image (H, W), origin (n, 2) int -> lo (n,), hi (n,), mean (n,)`` float64 over the
+    windows of side ``2 half + 1`` at ``origin`` (:func:`window_origins`).
+    """
+    side = 2 * int(half) + 1
+    origin = np.asarray(origin, dtype=np.int64).reshape(-1, 2)
+    if not _use_numba(backend):
+        win = sliding_window_view(image, (side, side))[origin[:, 0], origin[:, 1]]
+        win = win.astype(np.float64)
+        return win.min((1, 2)), win.max((1, 2)), win.mean((1, 2))
+    img = image if image.flags.c_contiguous else np.ascontiguousarray(image)
+    return _kernels()[3](img, origin, side)
+
+
+def icgn_image(
+    ref: IcgnReference,
+    image: np.ndarray,
+    origin: np.ndarray,
+    half: int,
+    p0: np.ndarray,
+    *,
+    order: int = 5,
+    max_iter: int = 20,
+    tol: float = 1e-4,
+    active: np.ndarray | None = None,
+    backend: str = "auto",
+):
+    """:func:`icgn` on windows of side ``2 half + 1`` cut from ``image`` at ``origin``.
+
+    The same as ``icgn(ref, prefilter_windows(windows, order), origin, p0, ...)`` with
+    ``windows`` the image's pixels at ``origin`` (:func:`window_origins`), but with the
+    compiled kernels each target's window is cut, prefiltered and correlated in one
+    pass while it is in cache: no ``(n, side, side)`` stacks of windows and
+    coefficients are made. ``image (H, W)`` of any real dtype (8-bit frames are read
+    as they are).
+
+    Returns
+    -------
+    p, zncc, status, n_iter
+        As :func:`icgn`.
+    stats : tuple of three (n,) float64
+        Smallest, largest and mean value of each window (:func:`window_stats`), for
+        every target, active or not.
+    """
+    side = 2 * int(half) + 1
+    origin = np.asarray(origin, dtype=np.int64).reshape(-1, 2)
+    if not _use_numba(backend):
+        view = sliding_window_view(image, (side, side))
+        win = view[origin[:, 0], origin[:, 1]].astype(np.float64)
+        coeffs = prefilter_windows(win, order, backend="numpy")
+        out = icgn(
+            ref,
+            coeffs,
+            origin,
+            p0,
+            order=order,
+            max_iter=max_iter,
+            tol=tol,
+            active=active,
+            backend="numpy",
+        )
+        return (*out, (win.min((1, 2)), win.max((1, 2)), win.mean((1, 2))))
+    p, status, zncc, n_iter, todo, rel = _icgn_setup(ref, origin, p0, active)
+    img = image if image.flags.c_contiguous else np.ascontiguousarray(image)
+    stats = np.empty((3, len(origin)))
+    _kernels()[2](
+        img,
+        origin,
+        side,
+        _POLES[order],
+        *_kernel_ref_args(ref, rel, p, todo, order, max_iter, tol, status, zncc, n_iter),
+        stats[0],
+        stats[1],
+        stats[2],
+    )
+    p[status != OK] = np.nan
+    zncc[status != OK] = np.nan
+    return p, zncc, status, n_iter, tuple(stats)
+
+
+def _icgn_setup(ref, origin, p0, active):
+    n = len(ref.center)
+    p = np.array(p0, dtype=np.float64).reshape(n, 6)
+    status = np.full(n, NOT_CONVERGED, np.int8)
+    zncc = np.full(n, np.nan)
+    n_iter = np.zeros(n, np.int64)
+    todo = ref.status == OK
+    if active is not None:
+        todo &= np.asarray(active, bool)
+    status[ref.status != OK] = ref.status[ref.status != OK]
+    rel = ref.center - np.asarray(origin, dtype=np.int64)
+    return p, status, zncc, n_iter, todo, rel
+
+
 def cramer_rao_bound(sum_grad2, sigma: float, *, images: int = 2):
     """Cramer-Rao bound on the standard deviation of a shift estimate (pixel).
 
@@ -774,12 +903,19 @@ def cramer_rao_bound(sum_grad2, sigma: float, *, images: int = 2):
 # The same algorithms as the NumPy code above, fused per target so that the interpolation
 # and the Gauss-Newton sums never materialise (n, K) temporaries. Used when numba is
 # importable (``backend="auto"``); the NumPy path is the reference implementation and the
-# tests check that both agree.
+# tests check that both agree. For speed (benchmarks/tracking.py): the cubic B-spline is
+# written out in the point loop (a helper taking arrays costs reference counting per
+# call), indices are flat and unsigned (no negative-index wraparound), a target's
+# window is cut from the frame, prefiltered and correlated in one pass while it is in
+# cache (_nb_icgn_image), and the prefilter runs along both axes in place, without
+# transposes.
 
 try:  # pragma: no cover - exercised where numba is installed
     import numba as _numba
 except ImportError:  # pragma: no cover
     _numba = None
+
+_U1, _U2, _U3, _U4, _U5, _U6 = (np.uint64(k) for k in range(1, 7))
 
 _POLES = {
     3: (np.sqrt(3.0) - 2.0,),
@@ -793,73 +929,174 @@ _POLES = {
 if _numba is not None:  # pragma: no branch
     _njit = _numba.njit(cache=True, nogil=True)
     _njit_fast = _numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "arcp"})
+    # small helpers inlined into the kernels at the numba IR level: a call that passes
+    # arrays costs reference counting per call, far more than the helper's arithmetic
+    _njit_inline = _numba.njit(
+        cache=True, nogil=True, inline="always", fastmath={"reassoc", "contract", "arcp"}
+    )
 else:  # pragma: no cover
 
     def _njit(func):
         return func
 
     _njit_fast = _njit
+    _njit_inline = _njit
 
 
-@_njit
-def _nb_filter_rows(c, poles):
-    # the recursive filter along axis 0 of a 2D array, vectorised over axis 1
-    n, m = c.shape
-    if n == 1:
-        return
+@_njit_fast
+def _nb_gain(poles):
     lam = 1.0
     for z in poles:
         lam *= (1.0 - z) * (1.0 - 1.0 / z)
-    c *= lam
-    s = np.empty(m)
+    return lam
+
+
+@_njit_fast
+def _nb_iir_flat(c, n, m, poles, s):
+    # the recursive B-spline prefilter (Unser's causal/anticausal pair per pole, mirror
+    # boundaries) along axis 0 of a flat (n * m) C-order array, vectorised over axis 1,
+    # without the gain (the caller applies it): unsigned flat indices, unit-stride inner
+    # loops; s (m,) is scratch
+    if n == 1:
+        return
+    um = np.uint64(m)
     for z in poles:
         horizon = min(n, int(np.ceil(np.log(1e-15) / np.log(abs(z)))) + 1)
         if horizon < n:
-            s[:] = c[0]
+            for q in range(um):
+                s[q] = c[q]
             zk = z
             for k in range(1, horizon):
-                for q in range(m):
-                    s[q] += zk * c[k, q]
+                b = np.uint64(k) * um
+                for q in range(um):
+                    s[q] += zk * c[b + q]
                 zk *= z
         else:  # exact mirror-boundary sum for short lines
             iz = 1.0 / z
             zn = z ** (n - 1)
-            for q in range(m):
-                s[q] = c[0, q] + zn * c[n - 1, q]
+            last = np.uint64(n - 1) * um
+            for q in range(um):
+                s[q] = c[q] + zn * c[last + q]
             zk = z
             z2n = zn * zn * iz
             for k in range(1, n - 1):
-                for q in range(m):
-                    s[q] += (zk + z2n) * c[k, q]
+                b = np.uint64(k) * um
+                for q in range(um):
+                    s[q] += (zk + z2n) * c[b + q]
                 zk *= z
                 z2n *= iz
-            s /= 1.0 - z ** (2 * n - 2)
-        c[0] = s
+            d = 1.0 - z ** (2 * n - 2)
+            for q in range(um):
+                s[q] /= d
+        for q in range(um):
+            c[q] = s[q]
         for k in range(1, n):
-            for q in range(m):
-                c[k, q] += z * c[k - 1, q]
+            b = np.uint64(k) * um
+            bp = b - um
+            for q in range(um):
+                c[b + q] += z * c[bp + q]
         g = z / (z * z - 1.0)
-        for q in range(m):
-            c[n - 1, q] = g * (c[n - 1, q] + z * c[n - 2, q])
+        last = np.uint64(n - 1) * um
+        prev = last - um
+        for q in range(um):
+            c[last + q] = g * (c[last + q] + z * c[prev + q])
         for k in range(n - 2, -1, -1):
-            for q in range(m):
-                c[k, q] = z * (c[k + 1, q] - c[k, q])
+            b = np.uint64(k) * um
+            bn = b + um
+            for q in range(um):
+                c[b + q] = z * (c[bn + q] - c[b + q])
+
+
+@_njit_fast
+def _nb_iir_axis1(c, n, m, poles, s):
+    # _nb_iir_flat along axis 1 of the flat (n * m) array: the same operations, in
+    # place, the loops over the n lines innermost (independent recursions: no transpose)
+    if m == 1:
+        return
+    un = np.uint64(n)
+    um = np.uint64(m)
+    for z in poles:
+        horizon = min(m, int(np.ceil(np.log(1e-15) / np.log(abs(z)))) + 1)
+        if horizon < m:
+            for r in range(un):
+                s[r] = c[r * um]
+            zk = z
+            for k in range(1, horizon):
+                uk = np.uint64(k)
+                for r in range(un):
+                    s[r] += zk * c[r * um + uk]
+                zk *= z
+        else:  # exact mirror-boundary sum for short lines
+            iz = 1.0 / z
+            zn = z ** (m - 1)
+            last = um - _U1
+            for r in range(un):
+                s[r] = c[r * um] + zn * c[r * um + last]
+            zk = z
+            z2n = zn * zn * iz
+            for k in range(1, m - 1):
+                uk = np.uint64(k)
+                for r in range(un):
+                    s[r] += (zk + z2n) * c[r * um + uk]
+                zk *= z
+                z2n *= iz
+            d = 1.0 - z ** (2 * m - 2)
+            for r in range(un):
+                s[r] /= d
+        for r in range(un):
+            c[r * um] = s[r]
+        for k in range(1, m):
+            uk = np.uint64(k)
+            for r in range(un):
+                c[r * um + uk] += z * c[r * um + uk - _U1]
+        g = z / (z * z - 1.0)
+        last = um - _U1
+        for r in range(un):
+            c[r * um + last] = g * (c[r * um + last] + z * c[r * um + last - _U1])
+        for k in range(m - 2, -1, -1):
+            uk = np.uint64(k)
+            for r in range(un):
+                c[r * um + uk] = z * (c[r * um + uk + _U1] - c[r * um + uk])
+
+
+@_njit_fast
+def _nb_cut_prefilter(image, r0, c0, h, w, poles, out, s):
+    # B-spline coefficients (h, w) of image[r0 : r0 + h, c0 : c0 + w] into out (flat,
+    # C order): cut with both gains, filter along the columns then along the rows, in
+    # place; s (max(h, w)) is scratch
+    lam = _nb_gain(poles)
+    lam2 = lam * lam
+    uw = np.uint64(w)
+    lo = image[r0, c0]  # and the window's statistics, in the image's own dtype
+    hi = lo
+    tot = 0.0
+    for r in range(h):
+        line = image[r0 + r, c0 : c0 + w]
+        b = np.uint64(r) * uw
+        rt = 0.0
+        for c in range(uw):
+            v = line[c]
+            lo = min(lo, v)
+            hi = max(hi, v)
+            rt += v
+            out[b + c] = lam2 * v
+        tot += rt
+    _nb_iir_flat(out, h, w, poles, s)
+    _nb_iir_axis1(out, h, w, poles, s)
+    return float(lo), float(hi), tot / (h * w)
 
 
 @_njit
 def _nb_prefilter(win, poles):
-    n = win.shape[0]
+    n, h, w = win.shape
     out = np.empty_like(win)
+    s = np.empty(max(h, w))
     for i in range(n):
-        a = win[i].copy()
-        _nb_filter_rows(a, poles)  # along the window's rows axis
-        b = a.T.copy()
-        _nb_filter_rows(b, poles)  # along its columns
-        out[i] = b.T
+        _nb_cut_prefilter(win[i], 0, 0, h, w, poles, out[i].reshape(h * w), s)
     return out
 
 
-@_njit_fast
+@_njit_inline
 def _nb_weights(t, order, wv):
     # B-spline weights at offsets -(order//2) .. order//2 + 1 for fraction t in [0, 1)
     if order == 3:
@@ -891,6 +1128,340 @@ def _nb_weights(t, order, wv):
                 wv[j] = 0.0
 
 
+@_njit_inline
+def _nb_solve6(a, b, x):
+    # x = a^-1 b for a (6, 6) system, Gaussian elimination with partial pivoting (a, b
+    # are overwritten); no allocation, unlike np.linalg.solve
+    for c in range(6):
+        piv = c
+        big = abs(a[c, c])
+        for r in range(c + 1, 6):
+            if abs(a[r, c]) > big:
+                big = abs(a[r, c])
+                piv = r
+        if piv != c:
+            for q in range(6):
+                tmp = a[c, q]
+                a[c, q] = a[piv, q]
+                a[piv, q] = tmp
+            tmp = b[c]
+            b[c] = b[piv]
+            b[piv] = tmp
+        inv = 1.0 / a[c, c]
+        for r in range(c + 1, 6):
+            fac = a[r, c] * inv
+            if fac != 0.0:
+                for q in range(c + 1, 6):
+                    a[r, q] -= fac * a[c, q]
+                b[r] -= fac * b[c]
+    for c in range(5, -1, -1):
+        s = b[c]
+        for q in range(c + 1, 6):
+            s -= a[c, q] * x[q]
+        x[c] = s / a[c, c]
+
+
+@_njit_inline
+def _nb_sample(cf, rr, cc, order, wr, wc):
+    # value of the B-spline with coefficients cf (h, w) at (rr, cc), both >= order // 2
+    # (any order; the cubic is written out in _nb_icgn_target)
+    r0 = int(rr)  # rr, cc are positive here: truncation is the floor
+    c0 = int(cc)
+    half = order // 2
+    ntap = order + 1
+    _nb_weights(rr - r0, order, wr)
+    _nb_weights(cc - c0, order, wc)
+    g = 0.0
+    rb = r0 - half
+    cb = c0 - half
+    for a in range(ntap):
+        acc = 0.0
+        for b in range(ntap):
+            acc += wc[b] * cf[rb + a, cb + b]
+        g += wr[a] * acc
+    return g
+
+
+@_njit_fast
+def _nb_icgn_target(
+    cf,
+    i,
+    rel,
+    xi,
+    eta,
+    wt,
+    f,
+    fnorm,
+    jac,
+    hess,
+    jsum,
+    jf,
+    scale,
+    basis,
+    keep,
+    p,
+    order,
+    max_iter,
+    tol,
+    status,
+    zncc,
+    n_iter,
+    wr,
+    wc,
+    jg,
+    hp,
+    bp,
+    bs,
+    tm,
+    hr,
+    br,
+    y,
+    dp,
+):
+    # IC-GN of target i on its B-spline coefficients cf (h, w); scratch arrays given
+    h, w = cf.shape
+    kk = xi.shape[1]
+    half = order // 2
+    lo = float(half)
+    hi_r = float(h - 1 - (half + 1))
+    hi_c = float(w - 1 - (half + 1))
+    # used points: their extent (a box whose warped corners bound every warped
+    # point) and the last one (padding comes last)
+    kend = 0
+    x_lo = np.inf
+    x_hi = -np.inf
+    y_lo = np.inf
+    y_hi = -np.inf
+    r2max = 0.0
+    n_used = 0
+    for k in range(kk):
+        if wt[i, k] != 0.0:
+            kend = k + 1
+            n_used += 1
+            r2max = max(r2max, xi[i, k] ** 2 + eta[i, k] ** 2)
+            x_lo = min(x_lo, xi[i, k])
+            x_hi = max(x_hi, xi[i, k])
+            y_lo = min(y_lo, eta[i, k])
+            y_hi = max(y_hi, eta[i, k])
+    sparse = n_used < kend  # unused points among the used ones (not from icgn_reference)
+    for a in range(6):
+        for b in range(6):
+            bs[a, b] = basis[i, a, b] / scale[i, a]
+    rad = max(np.sqrt(r2max), 1.0)  # as icgn's NumPy path
+    cfl = cf.reshape(h * w)
+    uw = np.uint64(w)
+    xr_ = xi[i]
+    er_ = eta[i]
+    wr_ = wt[i]
+    fr_ = f[i]
+    jr_ = jac[i].reshape(kk * 6)
+    for it in range(max_iter):
+        m00 = 1.0 + p[i, 1]
+        m01 = p[i, 2]
+        m02 = p[i, 0]
+        m10 = p[i, 4]
+        m11 = 1.0 + p[i, 5]
+        m12 = p[i, 3]
+        c_rel = rel[i, 1] + m02
+        r_rel = rel[i, 0] + m12
+        outside = False
+        box_in = kend > 0
+        for q in range(4):
+            x = x_lo if q < 2 else x_hi
+            yv = y_lo if q % 2 == 0 else y_hi
+            cc = c_rel + m00 * x + m01 * yv
+            rr = r_rel + m10 * x + m11 * yv
+            if not (rr >= lo and rr <= hi_r and cc >= lo and cc <= hi_c):
+                box_in = False
+        if not box_in:  # some corner is out: test the points themselves
+            for k in range(kend):
+                if wt[i, k] == 0.0:
+                    continue
+                x = xi[i, k]
+                yv = eta[i, k]
+                cc = c_rel + m00 * x + m01 * yv
+                rr = r_rel + m10 * x + m11 * yv
+                if not (rr >= lo and rr <= hi_r and cc >= lo and cc <= hi_c):
+                    outside = True
+                    break
+        n_iter[i] = it + 1
+        if outside or not np.isfinite(m02 + m12):
+            status[i] = OUT_OF_WINDOW
+            return
+        sw = 0.0
+        sg = 0.0
+        sgg = 0.0
+        sfg = 0.0
+        sf = 0.0
+        j0 = 0.0
+        j1 = 0.0
+        j2 = 0.0
+        j3 = 0.0
+        j4 = 0.0
+        j5 = 0.0
+        if order == 3:  # written out: the cubic B-spline is the default
+            # flat, unsigned indices: no negative-index wraparound in the hot loop
+            for k in range(kend):
+                wk = wr_[k]
+                if sparse and wk == 0.0:
+                    continue
+                x = xr_[k]
+                yv = er_[k]
+                rr = r_rel + m10 * x + m11 * yv
+                cc = c_rel + m00 * x + m01 * yv
+                r0 = np.uint64(rr)  # rr, cc >= 1 here: truncation is the floor
+                c0 = np.uint64(cc)
+                t = rr - np.float64(r0)
+                s = 1.0 - t
+                t2 = t * t
+                t3 = t2 * t
+                r_0 = s * s * s / 6.0
+                r_1 = (4.0 - 6.0 * t2 + 3.0 * t3) / 6.0
+                r_2 = (1.0 + 3.0 * t + 3.0 * t2 - 3.0 * t3) / 6.0
+                r_3 = t3 / 6.0
+                t = cc - np.float64(c0)
+                s = 1.0 - t
+                t2 = t * t
+                t3 = t2 * t
+                c_0 = s * s * s / 6.0
+                c_1 = (4.0 - 6.0 * t2 + 3.0 * t3) / 6.0
+                c_2 = (1.0 + 3.0 * t + 3.0 * t2 - 3.0 * t3) / 6.0
+                c_3 = t3 / 6.0
+                q = (r0 - _U1) * uw + c0 - _U1
+                a0 = c_0 * cfl[q] + c_1 * cfl[q + _U1] + c_2 * cfl[q + _U2] + c_3 * cfl[q + _U3]
+                q += uw
+                a1 = c_0 * cfl[q] + c_1 * cfl[q + _U1] + c_2 * cfl[q + _U2] + c_3 * cfl[q + _U3]
+                q += uw
+                a2 = c_0 * cfl[q] + c_1 * cfl[q + _U1] + c_2 * cfl[q + _U2] + c_3 * cfl[q + _U3]
+                q += uw
+                a3 = c_0 * cfl[q] + c_1 * cfl[q + _U1] + c_2 * cfl[q + _U2] + c_3 * cfl[q + _U3]
+                g = wk * (r_0 * a0 + r_1 * a1 + r_2 * a2 + r_3 * a3)
+                fk = fr_[k]
+                sw += wk
+                sg += g
+                sgg += g * g
+                sfg += fk * g
+                sf += fk
+                q = np.uint64(k) * _U6
+                j0 += g * jr_[q]
+                j1 += g * jr_[q + _U1]
+                j2 += g * jr_[q + _U2]
+                j3 += g * jr_[q + _U3]
+                j4 += g * jr_[q + _U4]
+                j5 += g * jr_[q + _U5]
+        else:
+            for k in range(kend):
+                wk = wt[i, k]
+                if wk == 0.0:
+                    continue
+                x = xi[i, k]
+                yv = eta[i, k]
+                g = wk * _nb_sample(
+                    cf, r_rel + m10 * x + m11 * yv, c_rel + m00 * x + m01 * yv, order, wr, wc
+                )
+                fk = f[i, k]
+                sw += wk
+                sg += g
+                sgg += g * g
+                sfg += fk * g
+                sf += fk
+                j0 += g * jac[i, k, 0]
+                j1 += g * jac[i, k, 1]
+                j2 += g * jac[i, k, 2]
+                j3 += g * jac[i, k, 3]
+                j4 += g * jac[i, k, 4]
+                j5 += g * jac[i, k, 5]
+        jg[0] = j0
+        jg[1] = j1
+        jg[2] = j2
+        jg[3] = j3
+        jg[4] = j4
+        jg[5] = j5
+        gn2 = sgg - sg * sg / sw
+        if not gn2 > 1e-18:
+            status[i] = FLAT
+            return
+        zncc[i] = sfg / (fnorm[i] * np.sqrt(gn2))
+        det = sgg * sw - sg * sg
+        i00 = sw / det
+        i01 = -sg / det
+        i11 = sgg / det
+        for a in range(6):
+            ga = jg[a]
+            sa = jsum[i, a]
+            ta = i00 * ga + i01 * sa
+            ua = i01 * ga + i11 * sa
+            for b in range(6):
+                hp[a, b] = hess[i, a, b] - (ta * jg[b] + ua * jsum[i, b])
+            bp[a] = jf[i, a] - (ta * sfg + ua * sf)
+        # truncated solve in the scaled eigenbasis of the reference Hessian:
+        # hr = Bs^T hp Bs, br = Bs^T bp with Bs = diag(1 / scale) basis
+        for a in range(6):
+            for b in range(6):
+                s = 0.0
+                for c in range(6):
+                    s += hp[a, c] * bs[c, b]
+                tm[a, b] = s
+        for a in range(6):
+            for b in range(6):
+                s = 0.0
+                for c in range(6):
+                    s += bs[c, a] * tm[c, b]
+                hr[a, b] = s
+            s = 0.0
+            for c in range(6):
+                s += bs[c, a] * bp[c]
+            br[a] = s
+        for a in range(6):
+            if not keep[i, a]:
+                for b in range(6):
+                    hr[a, b] = 0.0
+                    hr[b, a] = 0.0
+                hr[a, a] = 1.0
+                br[a] = 0.0
+        _nb_solve6(hr, br, y)
+        for a in range(6):
+            s = 0.0
+            for b in range(6):
+                s += basis[i, a, b] * y[b]
+            dp[a] = -s / scale[i, a]
+        # W(p) <- W(p) o W(dp)^-1
+        d00 = 1.0 + dp[1]
+        d01 = dp[2]
+        d02 = dp[0]
+        d10 = dp[4]
+        d11 = 1.0 + dp[5]
+        d12 = dp[3]
+        dd = d00 * d11 - d01 * d10
+        e00 = d11 / dd
+        e01 = -d01 / dd
+        e10 = -d10 / dd
+        e11 = d00 / dd
+        e02 = -(e00 * d02 + e01 * d12)
+        e12 = -(e10 * d02 + e11 * d12)
+        n00 = m00 * e00 + m01 * e10
+        n01 = m00 * e01 + m01 * e11
+        n02 = m00 * e02 + m01 * e12 + m02
+        n10 = m10 * e00 + m11 * e10
+        n11 = m10 * e01 + m11 * e11
+        n12 = m10 * e02 + m11 * e12 + m12
+        p[i, 0] = n02
+        p[i, 1] = n00 - 1.0
+        p[i, 2] = n01
+        p[i, 3] = n12
+        p[i, 4] = n10
+        p[i, 5] = n11 - 1.0
+        r2 = rad * rad
+        step = dp[0] * dp[0] + dp[3] * dp[3]
+        step += r2 * (dp[1] * dp[1] + dp[2] * dp[2] + dp[4] * dp[4] + dp[5] * dp[5])
+        if not np.isfinite(step):
+            status[i] = FLAT
+            return
+        if np.sqrt(step) < tol:
+            status[i] = OK
+            return
+
+
 @_njit_fast
 def _nb_icgn_loop(
     coeffs,
@@ -907,7 +1478,6 @@ def _nb_icgn_loop(
     scale,
     basis,
     keep,
-    rad,
     p,
     todo,
     order,
@@ -917,157 +1487,190 @@ def _nb_icgn_loop(
     zncc,
     n_iter,
 ):
-    n, h, w = coeffs.shape
-    kk = xi.shape[1]
-    half = order // 2
-    ntap = order + 1
-    lo = float(half)
-    hi_r = float(h - 1 - (half + 1))
-    hi_c = float(w - 1 - (half + 1))
-    wr = np.empty(ntap)
-    wc = np.empty(ntap)
+    n = coeffs.shape[0]
+    wr = np.empty(order + 1)
+    wc = np.empty(order + 1)
     jg = np.empty(6)
     hp = np.empty((6, 6))
     bp = np.empty(6)
+    bs = np.empty((6, 6))
+    tm = np.empty((6, 6))
+    hr = np.empty((6, 6))
+    br = np.empty(6)
+    y = np.empty(6)
+    dp = np.empty(6)
     for i in range(n):
-        if not todo[i]:
-            continue
-        for it in range(max_iter):
-            m00 = 1.0 + p[i, 1]
-            m01 = p[i, 2]
-            m02 = p[i, 0]
-            m10 = p[i, 4]
-            m11 = 1.0 + p[i, 5]
-            m12 = p[i, 3]
-            sw = 0.0
-            sg = 0.0
-            sgg = 0.0
-            sfg = 0.0
-            sf = 0.0
-            for a in range(6):
-                jg[a] = 0.0
-            outside = False
-            for k in range(kk):
-                wk = wt[i, k]
-                if wk == 0.0:
-                    continue
-                x = xi[i, k]
-                y = eta[i, k]
-                cc = rel[i, 1] + m00 * x + m01 * y + m02
-                rr = rel[i, 0] + m10 * x + m11 * y + m12
-                if not (rr >= lo and rr <= hi_r and cc >= lo and cc <= hi_c):
-                    outside = True
-                    break
-                r0 = int(np.floor(rr))
-                c0 = int(np.floor(cc))
-                _nb_weights(rr - r0, order, wr)
-                _nb_weights(cc - c0, order, wc)
-                g = 0.0
-                rb = r0 - half
-                cb = c0 - half
-                for a in range(ntap):
-                    acc = 0.0
-                    for b in range(ntap):
-                        acc += wc[b] * coeffs[i, rb + a, cb + b]
-                    g += wr[a] * acc
-                g *= wk
-                fk = f[i, k]
-                sw += wk
-                sg += g
-                sgg += g * g
-                sfg += fk * g
-                sf += fk
-                for a in range(6):
-                    jg[a] += g * jac[i, k, a]
-            n_iter[i] = it + 1
-            if outside or not np.isfinite(m02 + m12):
-                status[i] = OUT_OF_WINDOW
-                break
-            gn2 = sgg - sg * sg / sw
-            if not gn2 > 1e-18:
-                status[i] = FLAT
-                break
-            zncc[i] = sfg / (fnorm[i] * np.sqrt(gn2))
-            det = sgg * sw - sg * sg
-            i00 = sw / det
-            i01 = -sg / det
-            i11 = sgg / det
-            for a in range(6):
-                ga = jg[a]
-                sa = jsum[i, a]
-                ta = i00 * ga + i01 * sa
-                ua = i01 * ga + i11 * sa
-                for b in range(6):
-                    hp[a, b] = hess[i, a, b] - (ta * jg[b] + ua * jsum[i, b])
-                bp[a] = jf[i, a] - (ta * sfg + ua * sf)
-            # truncated solve in the scaled eigenbasis of the reference Hessian
-            hr = np.zeros((6, 6))
-            br = np.zeros(6)
-            for a in range(6):
-                for b in range(6):
-                    s = 0.0
-                    for c in range(6):
-                        vc = basis[i, c, a] / scale[i, c]
-                        for d in range(6):
-                            s += vc * hp[c, d] * basis[i, d, b] / scale[i, d]
-                    hr[a, b] = s
-                s = 0.0
-                for c in range(6):
-                    s += basis[i, c, a] * bp[c] / scale[i, c]
-                br[a] = s
-            for a in range(6):
-                if not keep[i, a]:
-                    for b in range(6):
-                        hr[a, b] = 0.0
-                        hr[b, a] = 0.0
-                    hr[a, a] = 1.0
-                    br[a] = 0.0
-            y = np.linalg.solve(hr, br)
-            dp = np.zeros(6)
-            for a in range(6):
-                s = 0.0
-                for b in range(6):
-                    s += basis[i, a, b] * y[b]
-                dp[a] = -s / scale[i, a]
-            # W(p) <- W(p) o W(dp)^-1
-            d00 = 1.0 + dp[1]
-            d01 = dp[2]
-            d02 = dp[0]
-            d10 = dp[4]
-            d11 = 1.0 + dp[5]
-            d12 = dp[3]
-            dd = d00 * d11 - d01 * d10
-            e00 = d11 / dd
-            e01 = -d01 / dd
-            e10 = -d10 / dd
-            e11 = d00 / dd
-            e02 = -(e00 * d02 + e01 * d12)
-            e12 = -(e10 * d02 + e11 * d12)
-            n00 = m00 * e00 + m01 * e10
-            n01 = m00 * e01 + m01 * e11
-            n02 = m00 * e02 + m01 * e12 + m02
-            n10 = m10 * e00 + m11 * e10
-            n11 = m10 * e01 + m11 * e11
-            n12 = m10 * e02 + m11 * e12 + m12
-            p[i, 0] = n02
-            p[i, 1] = n00 - 1.0
-            p[i, 2] = n01
-            p[i, 3] = n12
-            p[i, 4] = n10
-            p[i, 5] = n11 - 1.0
-            r2 = rad[i] * rad[i]
-            step = dp[0] * dp[0] + dp[3] * dp[3]
-            step += r2 * (dp[1] * dp[1] + dp[2] * dp[2] + dp[4] * dp[4] + dp[5] * dp[5])
-            if not np.isfinite(step):
-                status[i] = FLAT
-                break
-            if np.sqrt(step) < tol:
-                status[i] = OK
-                break
+        if todo[i]:
+            _nb_icgn_target(
+                coeffs[i],
+                i,
+                rel,
+                xi,
+                eta,
+                wt,
+                f,
+                fnorm,
+                jac,
+                hess,
+                jsum,
+                jf,
+                scale,
+                basis,
+                keep,
+                p,
+                order,
+                max_iter,
+                tol,
+                status,
+                zncc,
+                n_iter,
+                wr,
+                wc,
+                jg,
+                hp,
+                bp,
+                bs,
+                tm,
+                hr,
+                br,
+                y,
+                dp,
+            )
+
+
+@_njit_fast
+def _nb_icgn_image(
+    image,
+    origin,
+    side,
+    poles,
+    rel,
+    xi,
+    eta,
+    wt,
+    f,
+    fnorm,
+    jac,
+    hess,
+    jsum,
+    jf,
+    scale,
+    basis,
+    keep,
+    p,
+    todo,
+    order,
+    max_iter,
+    tol,
+    status,
+    zncc,
+    n_iter,
+    wlo,
+    whi,
+    wmean,
+):
+    # cut each target's window from the image, prefilter it (as _nb_prefilter) and run
+    # IC-GN on it while it is in cache: no (n, side, side) coefficient stack
+    n = origin.shape[0]
+    wr = np.empty(order + 1)
+    wc = np.empty(order + 1)
+    jg = np.empty(6)
+    hp = np.empty((6, 6))
+    bp = np.empty(6)
+    bs = np.empty((6, 6))
+    tm = np.empty((6, 6))
+    hr = np.empty((6, 6))
+    br = np.empty(6)
+    y = np.empty(6)
+    dp = np.empty(6)
+    cf = np.empty((side, side))
+    cfl = cf.reshape(side * side)
+    sc = np.empty(side)
+    for i in range(n):
+        r0 = origin[i, 0]
+        c0 = origin[i, 1]
+        if not todo[i]:  # only the window statistics
+            lo = image[r0, c0]
+            hi = lo
+            tot = 0.0
+            for r in range(side):
+                line = image[r0 + r, c0 : c0 + side]
+                rt = 0.0
+                for v in line:
+                    lo = min(lo, v)
+                    hi = max(hi, v)
+                    rt += v
+                tot += rt
+            wlo[i] = lo
+            whi[i] = hi
+            wmean[i] = tot / (side * side)
+        else:
+            wlo[i], whi[i], wmean[i] = _nb_cut_prefilter(image, r0, c0, side, side, poles, cfl, sc)
+            _nb_icgn_target(
+                cf,
+                i,
+                rel,
+                xi,
+                eta,
+                wt,
+                f,
+                fnorm,
+                jac,
+                hess,
+                jsum,
+                jf,
+                scale,
+                basis,
+                keep,
+                p,
+                order,
+                max_iter,
+                tol,
+                status,
+                zncc,
+                n_iter,
+                wr,
+                wc,
+                jg,
+                hp,
+                bp,
+                bs,
+                tm,
+                hr,
+                br,
+                y,
+                dp,
+            )
+
+
+@_njit_fast
+def _nb_window_stats(image, origin, side):
+    n = origin.shape[0]
+    lo = np.empty(n)
+    hi = np.empty(n)
+    mean = np.empty(n)
+    for i in range(n):
+        r0 = origin[i, 0]
+        c0 = origin[i, 1]
+        a = image[r0, c0]  # in the image's own dtype: 8-bit compares vectorise
+        b = a
+        tot = 0.0
+        for r in range(side):
+            line = image[r0 + r, c0 : c0 + side]
+            rt = 0.0
+            for v in line:
+                a = min(a, v)
+                b = max(b, v)
+                rt += v
+            tot += rt
+        lo[i] = a
+        hi[i] = b
+        mean[i] = tot / (side * side)
+    return lo, hi, mean
 
 
 def _kernels():
-    return _nb_prefilter, _nb_icgn_loop
+    return _nb_prefilter, _nb_icgn_loop, _nb_icgn_image, _nb_window_stats
 
 
 def _use_numba(backend: str) -> bool:

@@ -4,7 +4,11 @@ For every frame and target the tracker
 
 1. predicts the position from the last one and the last velocity;
 2. binarises a window around the prediction at its local mid level and takes the
-   centroid of the blob nearest the prediction (the PTV estimate, +/-0.3 px);
+   centroid of the blob nearest the prediction (the PTV estimate, +/-0.3 px); with
+   ``ptv="auto"`` (default) only where it can matter -- targets not measured cleanly
+   in the last frame, fast movers, and on demand any target whose correlation from
+   the prediction fails -- since where the prediction is good the estimate only
+   confirms it (see ``ptv`` in :class:`HybridTracker`);
 3. refines it by sub-pixel correlation searched only +/- ``search`` px around that
    estimate: ``"icgn"`` (inverse compositional Gauss-Newton, affine shape function,
    ZNSSD, cubic or quintic B-spline; at the noise bound, follows the dots' change of
@@ -58,6 +62,7 @@ _T = STATUS["tracking"]
 _F = STATUS["frame"]
 METHODS = ("icgn", "biquadratic")
 TEMPLATES = ("reference", "previous", "auto")
+PTV_MODES = ("auto", "always")
 
 
 # --- frame sources --------------------------------------------------------------------
@@ -238,9 +243,27 @@ class HybridTracker:
     max_iter : int
         IC-GN iteration limit.
     tol : float
-        IC-GN convergence: largest point motion of the last update (pixel).
+        IC-GN convergence: largest point motion of the last update (pixel). From a
+        start at the prediction the Gauss-Newton steps shrink about 50-fold per
+        iteration (the first, about the frame-to-frame noise, ~0.01 px; the second
+        ~1e-4 px), so stopping after a step below 1e-3 px leaves the position within
+        ~1e-5 px of the fully converged one (measured on ``benchmarks/tracking.py``'s
+        frames; tested), a hundredth of the noise bound or less, at two iterations
+        instead of three. ``icgn``'s own default stays 1e-4.
     progress : bool
         Show a tqdm progress bar over frames.
+    ptv : {"auto", "always"}
+        When the PTV estimate (binarised centroid) is computed. ``"always"``: for
+        every target in every frame, the paper's hybrid taken literally. ``"auto"``
+        (default): only where it can matter -- targets not measured cleanly in the
+        previous frame (not tracked or corrected, ZNCC below ``zncc_threshold``, missed
+        frames, a reseeded session) or predicted to move more than 1 px -- and, on
+        demand, for any other target whose correlation from the prediction fails or
+        matches below ``zncc_threshold``. The PTV step only guards the correlation
+        against jumps it cannot follow; where the prediction is good the estimate is
+        within 1 px of it and the correlation starts from the prediction anyway, so
+        ``"auto"`` gives the same positions at a fraction of the cost
+        (``benchmarks/tracking.py``).
     """
 
     def __init__(
@@ -257,8 +280,9 @@ class HybridTracker:
         min_contrast: float = 0.3,
         order: int = 3,
         max_iter: int = 20,
-        tol: float = 1e-4,
+        tol: float = 1e-3,
         progress: bool = True,
+        ptv: str = "auto",
     ):
         self.method = check_choice("method", method, METHODS)
         self.template = check_choice("template", template, TEMPLATES)
@@ -292,6 +316,7 @@ class HybridTracker:
         self.max_iter = int(max_iter)
         self.tol = float(tol)
         self.progress = bool(progress)
+        self.ptv = check_choice("ptv", ptv, PTV_MODES)
 
     def __repr__(self) -> str:
         keys = [
@@ -307,6 +332,7 @@ class HybridTracker:
             "max_iter",
             "tol",
             "progress",
+            "ptv",
         ]
         opts = ", ".join(f"{k}={getattr(self, k)!r}" for k in keys)
         return f"HybridTracker({self.method!r}, {opts})"
@@ -669,30 +695,48 @@ class _Run:
             return math.ceil(ext * (1 + a) + 1.5) + cfg.order // 2 + 3
         return math.ceil(self.radius * (1 + a) + 1.5) + cfg.search + 2
 
-    def _measure(self, img, pred, sel):
+    def _measure(self, img, pred, sel, *, ptv=None, half=None):
         """PTV estimate + sub-pixel correlation for targets ``sel`` near ``pred``.
 
-        Returns positions (m, 2), zncc (m,), ok (m,), inside (m,), contrast (m,).
+        ``ptv (m,) bool``: targets that get a PTV estimate before the correlation
+        (default all). The others are correlated straight from ``pred``; those whose
+        match then fails (or whose ZNCC is below ``zncc_threshold``) are measured again
+        with the PTV estimate, so that every target ends with what the full hybrid would
+        give it.
+
+        Returns positions (m, 2), zncc (m,), ok (m,), inside (m,), affine (m, 4), and
+        the contrast (max - min) and mean of each target's window (m,).
         """
         cfg = self.cfg
         m = len(sel)
-        half = self._window_half(sel)
+        if half is None:
+            half = self._window_half(sel)
         cen = np.rint(pred).astype(np.int64)
-        win, org, inside = sp.extract_windows(img, cen, half)
-        lo, hi = win.min((1, 2)), win.max((1, 2))
-        contrast = hi - lo
-        cent, _, pst = sp.ptv_centroids(
-            win, pred - org, self.polarity[sel], min_area=0.1 * math.pi * self.r_dot**2
-        )
-        est = cent + org
-        found = pst == sp.OK
-        near = found & (np.abs(est - pred).max(axis=1) <= 1.0)
-        startp = np.where((near | ~found)[:, None], pred, est)
+        org, inside = sp.window_origins(img.shape, cen, half)
+        if cfg.method != "icgn":  # "icgn" gets them from the correlation kernel
+            lo, hi, mean = sp.window_stats(img, org, half)
+            contrast = hi - lo
+        startp = pred.copy()
+        do_ptv = np.ones(m, bool) if ptv is None else np.asarray(ptv, bool)
+        pi = np.flatnonzero(do_ptv)
+        if pi.size:
+            wp, _, _ = sp.extract_windows(img, cen[pi], half)
+            cent, _, pst = sp.ptv_centroids(
+                wp,
+                pred[pi] - org[pi],
+                self.polarity[sel[pi]],
+                min_area=0.1 * math.pi * self.r_dot**2,
+            )
+            est = cent + org[pi]
+            found = pst == sp.OK
+            near = found & (np.abs(est - pred[pi]).max(axis=1) <= 1.0)
+            jump = ~(near | ~found)
+            startp[pi[jump]] = est[jump]
         if cfg.method == "icgn":
             moved = np.flatnonzero(np.abs(np.rint(startp) - cen).max(axis=1) > 1)
             if moved.size:
-                w2, o2, i2 = sp.extract_windows(img, np.rint(startp[moved]).astype(int), half)
-                win[moved], org[moved], inside[moved] = w2, o2, i2
+                o2, i2 = sp.window_origins(img.shape, np.rint(startp[moved]).astype(int), half)
+                org[moved], inside[moved] = o2, i2
             ref = _take(self.ref, sel)
             a = self.affine[sel]
             c, d = self.center[sel], self.delta[sel]
@@ -700,17 +744,19 @@ class _Run:
             p0[:, [1, 2, 4, 5]] = a
             p0[:, 0] = startp[:, 1] - c[:, 1] - d[:, 1] - (a[:, 0] * d[:, 1] + a[:, 1] * d[:, 0])
             p0[:, 3] = startp[:, 0] - c[:, 0] - d[:, 0] - (a[:, 2] * d[:, 1] + a[:, 3] * d[:, 0])
-            coeffs = sp.prefilter_windows(win, cfg.order)
-            p, zncc, st, _ = sp.icgn(
+            p, zncc, st, _, wstats = sp.icgn_image(
                 ref,
-                coeffs,
+                img,
                 org,
+                half,
                 p0,
                 order=cfg.order,
                 max_iter=cfg.max_iter,
                 tol=cfg.tol,
                 active=inside,
             )
+            lo, hi, mean = wstats
+            contrast = hi - lo
             pos = np.stack(
                 [
                     c[:, 0] + d[:, 0] + p[:, 3] + p[:, 4] * d[:, 1] + p[:, 5] * d[:, 0],
@@ -733,7 +779,36 @@ class _Run:
         ok &= np.abs(pos - startp).max(axis=1) <= cfg.search + 0.5
         ok &= contrast >= cfg.min_contrast * self.contrast0
         pos[~ok] = np.nan
-        return pos, zncc, ok, inside, (contrast, win.mean(axis=(1, 2))), aff
+        # PTV on demand: a target correlated without its PTV estimate must match well,
+        # else it is measured again the full way (PTV estimate, then correlation)
+        with np.errstate(invalid="ignore"):
+            again = np.flatnonzero(~do_ptv & ~(ok & (zncc >= cfg.zncc_threshold)))
+        if again.size:
+            out = self._measure(img, pred[again], sel[again], half=half)
+            for mine, theirs in zip(
+                (pos, zncc, ok, inside, aff, contrast, mean), out, strict=True
+            ):
+                mine[again] = theirs
+        return pos, zncc, ok, inside, aff, contrast, mean
+
+    def _needs_ptv(self, gap, reseeded):
+        """Targets that get a PTV estimate before the correlation, ``(n,) bool``.
+
+        The PTV step guards the correlation against jumps it cannot follow. A target
+        measured cleanly in the previous frame (tracked or corrected, ZNCC at least
+        ``zncc_threshold``) whose predicted motion is at most 1 px starts from its
+        prediction alone; any failure of that match sends it through the PTV step
+        after all (``_measure``). Everything else -- ``ptv="always"``, a fresh reseed,
+        targets predicted, lost or missed in the last frame, fast movers -- gets the
+        PTV estimate first.
+        """
+        if self.cfg.ptv == "always" or reseeded:
+            return np.ones(self.n, bool)
+        trusted = getattr(self, "trusted", None)
+        if trusted is None:
+            trusted = self.visible
+        slow = np.abs(self.vel * gap[:, None]).max(axis=1) <= 1.0
+        return ~(trusted & slow & (gap == 1))
 
     def step(self, img, t):
         cfg = self.cfg
@@ -741,22 +816,25 @@ class _Run:
         gap = (t - self.t_last)[:, None]
         pred = self.pos + self.vel * gap
         allx = np.arange(n)
-        pos, zncc, ok, inside, (contrast, mean), aff = self._measure(img, pred, allx)
-        status = np.full(n, _T.tracked, np.int8)
+        # just after a reseed the "motion" is the seed's own error, not a motion the
+        # neighbours could vouch for: the labelled seeds stand in for that check once
+        reseeded = getattr(self, "reseeded", False)
+        self.reseeded = False
+        pos, zncc, ok, inside, aff, contrast, mean = self._measure(
+            img, pred, allx, ptv=self._needs_ptv(gap[:, 0], reseeded)
+        )
         # whole-frame check: a flash or a dark frame washes the dots out everywhere
         level = np.median(contrast[inside]) if inside.any() else 0.0
         if level < cfg.min_contrast * self.contrast0:
             bright = np.median(mean[inside]) if inside.any() else 0.0
             flag = _F.flash if bright > self.level0 else _F.dark
             log.info("frame %d flagged %s: dots washed out", t, _F.meanings[flag])
+            self.reseeded = reseeded  # not used up by a frame that was not tracked
             return flag, np.full((n, 2), np.nan), np.full(n, np.nan), np.full(n, _T.lost, np.int8)
+        status = np.full(n, _T.tracked, np.int8)
         oov = ~inside | ~self.visible
         disp = pos - self.pos
         bad = ~ok & ~oov
-        # just after a reseed the "motion" is the seed's own error, not a motion the
-        # neighbours could vouch for: the labelled seeds stand in for that check once
-        reseeded = getattr(self, "reseeded", False)
-        self.reseeded = False
         if self.nbr is not None and not reseeded:
             # compare motion per frame: targets may have missed different frames
             out, rpred, valid = _mistracks(
@@ -770,7 +848,7 @@ class _Run:
         retry = np.flatnonzero(bad)
         if retry.size:
             guess = np.where(valid[retry, None], self.pos[retry] + dpred[retry], pred[retry])
-            p2, z2, ok2, _, _, a2 = self._measure(img, guess, retry)
+            p2, z2, ok2, _, a2, _, _ = self._measure(img, guess, retry)
             d2 = p2 - self.pos[retry]
             consistent = ~valid[retry] | (
                 np.linalg.norm(d2 - dpred[retry], axis=1) <= cfg.mistrack_tol
@@ -803,6 +881,7 @@ class _Run:
         self.pos[measured] = newpos[measured]
         self.t_last[measured] = t
         self.affine[measured] = aff[measured]
+        self.trusted = measured & (zncc >= cfg.zncc_threshold)
         pred_only = status == _T.predicted
         self.pos[pred_only] = pos[pred_only]
         self.vel[pred_only] = dpred[pred_only] / gap1[pred_only, None]

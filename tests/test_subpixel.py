@@ -239,6 +239,48 @@ def test_compiled_and_numpy_backends_agree(rng, order):
         sp.prefilter_windows(cw, order, backend="gpu")
 
 
+@pytest.mark.skipif(not sp.has_compiled_kernels(), reason="numba not installed")
+@pytest.mark.parametrize("order", [3, 5])
+@pytest.mark.parametrize("dtype", [np.uint8, np.float64])
+def test_icgn_image_equals_windows_then_icgn(rng, order, dtype):
+    """The fused kernel (cut, prefilter, IC-GN in one pass) against the NumPy/SciPy
+    reference path, on a frame with several dots, one of them too near the border."""
+    a = np.array([[1.02, 0.0], [0.01, 0.99]])
+    centers = np.array([[30.3, 31.6], [30.8, 90.2], [88.1, 60.4], [9.0, 100.0]])
+    shape, shift = (120, 128), np.array([0.4, -0.7])
+    ref_img = render_dots(shape, centers, R_DOT) + rng.normal(0, 2, shape)
+    cur_img = render_dots(shape, centers + shift, R_DOT, affine=a)
+    cur_img = np.clip(np.rint(cur_img + rng.normal(0, 2, shape)), 0, 255).astype(dtype)
+    hw = RAD + order + 3
+    rwin, rorg, _ = sp.extract_windows(ref_img, np.rint(centers).astype(int), hw)
+    ref = sp.icgn_reference(rwin, rorg, RAD, order=order)
+    half = RAD + 5
+    org, inside = sp.window_origins(shape, np.rint(centers + shift).astype(int), half)
+    assert inside.tolist() == [True, True, True, False]
+    p0 = np.zeros((len(centers), 6))
+    p0[:, 0], p0[:, 3] = -0.7, 0.4
+    kw = {"order": order, "active": inside}
+    pa, za, sa, ia, (loa, hia, mea) = sp.icgn_image(
+        ref, cur_img, org, half, p0, backend="numpy", **kw
+    )
+    pb, zb, sb, ib, (lob, hib, meb) = sp.icgn_image(
+        ref, cur_img, org, half, p0, backend="numba", **kw
+    )
+    assert (sa[:3] == S.ok).all() and (sa == sb).all() and (ia == ib).all()
+    assert_allclose(pa, pb, rtol=0, atol=1e-9)
+    assert_allclose(za, zb, rtol=0, atol=1e-9)
+    # the window statistics, for every target (the one outside the frame too)
+    win, _, _ = sp.extract_windows(cur_img, org + half, half)
+    for got in ((loa, hia, mea), (lob, hib, meb)):
+        assert_allclose(got[0], win.min((1, 2)), rtol=0, atol=1e-12)
+        assert_allclose(got[1], win.max((1, 2)), rtol=0, atol=1e-12)
+        assert_allclose(got[2], win.mean((1, 2)), rtol=0, atol=1e-9)
+    assert_allclose(sp.window_stats(cur_img, org, half)[2], mea, rtol=0, atol=1e-9)
+    # and the same as icgn on the windows cut the usual way
+    pc = sp.icgn(ref, sp.prefilter_windows(win, order), org, p0, **kw)[0]
+    assert_allclose(pc, pb, rtol=0, atol=1e-9)
+
+
 def test_cramer_rao_bound_formula():
     assert_allclose(sp.cramer_rao_bound(400.0, 2.0), np.sqrt(2) * 2 / 20)
     assert_allclose(sp.cramer_rao_bound(400.0, 2.0, images=1), 0.1)

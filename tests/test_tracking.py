@@ -183,24 +183,42 @@ def test_biquadratic_auto_template_follows_large_strain(grid, rng):
     assert np.abs(eu).max() < 0.1 and np.abs(ev).max() < 0.1
 
 
-def test_swapped_target_is_detected_and_corrected(grid, rng, monkeypatch):
+@pytest.mark.parametrize("ptv", ["always", "auto"])
+def test_swapped_target_is_detected_and_corrected(grid, rng, monkeypatch, ptv):
     pos, rows, cols, _ = grid
     step = np.array([0.3, 0.2])
     truth = np.stack([pos + t * step for t in range(5)])
     frames = [render(c, noise=0.5, rng=rng) for c in truth]
-    victim, bad_frame = 12, 3  # the centre target; its PTV estimate lands on a neighbour
+    victim, bad_frame = 12, 3  # the centre target
     calls = {"n": 0}
-    real = sp.ptv_centroids
+    if ptv == "always":  # its PTV estimate lands on a neighbour
+        real = sp.ptv_centroids
 
-    def corrupt(windows, predicted, polarity, **kw):
-        calls["n"] += 1
-        cen, area, st = real(windows, predicted, polarity, **kw)
-        if calls["n"] == bad_frame and len(cen) == len(pos):  # main pass of that frame
-            cen[victim] += [0.0, PITCH]  # the neighbour to the right
-        return cen, area, st
+        def corrupt(windows, predicted, polarity, **kw):
+            cen, area, st = real(windows, predicted, polarity, **kw)
+            if len(cen) == len(pos):
+                calls["n"] += 1
+                if calls["n"] == bad_frame:  # main pass of that frame
+                    cen[victim] += [0.0, PITCH]  # the neighbour to the right
+            return cen, area, st
 
-    monkeypatch.setattr(sp, "ptv_centroids", corrupt)
-    ds = HybridTracker(progress=False).track(frames, start_ds(pos, rows, cols))
+        monkeypatch.setattr(sp, "ptv_centroids", corrupt)
+    else:  # "auto" correlates from the prediction: its match slips by 1.5 px, a
+        # plausible match on its own (within the search range) but not next to its
+        # neighbours' motion
+        real = sp.icgn_image
+
+        def corrupt(ref, image, origin, half, p0, **kw):
+            out = real(ref, image, origin, half, p0, **kw)
+            if len(out[0]) == len(pos):
+                calls["n"] += 1
+                if calls["n"] == bad_frame:
+                    out[0][victim, 0] += 1.5  # p = (u, ...): the column
+            return out
+
+        monkeypatch.setattr(sp, "icgn_image", corrupt)
+    ds = HybridTracker(progress=False, ptv=ptv).track(frames, start_ds(pos, rows, cols))
+    assert calls["n"] == len(frames) - 1  # the fault was injected, in the main pass
     st = ds.status.values
     assert st[bad_frame, victim] == T.corrected
     others = np.ones_like(st, bool)
@@ -209,6 +227,42 @@ def test_swapped_target_is_detected_and_corrected(grid, rng, monkeypatch):
     eu, ev = errors(ds, truth)
     assert_allclose(eu, 0, atol=0.01)
     assert_allclose(ev, 0, atol=0.01)
+
+
+def test_ptv_auto_equals_always_and_catches_a_sudden_jump(grid, rng, monkeypatch):
+    """``ptv="auto"`` skips the PTV step where the prediction is good: the same
+    positions as ``"always"``; a sudden jump of the whole grid (a knock on the rig, 4 px,
+    beyond the correlation's reach from the prediction) still ends tracked, through the
+    PTV estimate computed on demand."""
+    pos, rows, cols, _ = grid
+    shifts = np.array([[0.0, 0.0], [0.3, 0.2], [0.6, 0.4], [4.6, -3.6], [4.9, -3.4], [5.2, -3.2]])
+    truth = pos[None] + shifts[:, None]
+    frames = [render(c, noise=0.5, rng=rng) for c in truth]
+    start = start_ds(pos, rows, cols)
+    n_ptv = []
+    real = sp.ptv_centroids
+
+    def count(windows, *a, **kw):
+        n_ptv.append(len(windows))
+        return real(windows, *a, **kw)
+
+    monkeypatch.setattr(sp, "ptv_centroids", count)
+    auto = HybridTracker(progress=False).track(frames, start)
+    n_auto = sum(n_ptv)
+    n_ptv.clear()
+    always = HybridTracker(progress=False, ptv="always").track(frames, start)
+    assert (auto.status.values == T.tracked).all()
+    assert (always.status.values == T.tracked).all()
+    eu, ev = errors(auto, truth)
+    assert_allclose(eu, 0, atol=0.01)
+    assert_allclose(ev, 0, atol=0.01)
+    # the frames before the jump: identical; after it, the same to round-off
+    assert_allclose(auto.u.values, always.u.values, rtol=0, atol=1e-6)
+    assert_allclose(auto.v.values, always.v.values, rtol=0, atol=1e-6)
+    # PTV was run for the jump frame (on demand) and the one after it (fast movers)
+    # only; "always" runs it for every target in every frame
+    assert n_auto <= 2 * len(pos)
+    assert sum(n_ptv) == (len(frames) - 1) * len(pos)
 
 
 def test_flash_and_dark_frames_flagged_tracking_continues(grid, rng):
@@ -387,3 +441,42 @@ def test_reseeded_session_tracks_an_independent_time_chunk(grid, rng):
         assert_allclose(chunk.v.values[t], whole.v.values[5 + t], atol=0.02)
     with pytest.raises(ValueError, match="frame_index"):
         fresh.reseeded(seed[:, 1], seed[:, 0], 0)
+
+
+def test_default_tolerance_is_converged_well_below_the_noise(grid, rng):
+    """The default IC-GN stop (last step < 1e-3 px) against running to 1e-8 px: the
+    positions agree to 1 % of the noise bound (0.005 px at this noise)."""
+    pos, rows, cols, _ = grid
+    step = np.array([0.41, -0.27])
+    frames = [render(pos + t * step, noise=2.0, rng=rng) for t in range(5)]
+    start = start_ds(pos, rows, cols)
+    loose = HybridTracker(progress=False).track(frames, start)
+    tight = HybridTracker(progress=False, tol=1e-8, max_iter=50).track(frames, start)
+    assert (loose.status.values == T.tracked).all()
+    assert (tight.status.values == T.tracked).all()
+    assert_allclose(loose.u.values, tight.u.values, rtol=0, atol=5e-5)
+    assert_allclose(loose.v.values, tight.v.values, rtol=0, atol=5e-5)
+
+
+@pytest.mark.skipif(not sp.has_compiled_kernels(), reason="numba not installed")
+@pytest.mark.parametrize("ptv", ["auto", "always"])
+def test_compiled_and_numpy_paths_track_the_same(grid, rng, monkeypatch, ptv):
+    """The tracker with the numba kernels and with the NumPy/SciPy fallback (numba
+    hidden): the same statuses and positions to round-off, through a jump of the grid
+    (the PTV estimate on demand) and an 8-bit series."""
+    pos, rows, cols, _ = grid
+    shifts = np.array([[0.0, 0.0], [0.41, -0.27], [0.82, -0.54], [4.2, 2.9], [4.6, 2.6]])
+    frames = [
+        np.clip(np.rint(render(pos + s, noise=2.0, rng=rng)), 0, 255).astype(np.uint8)
+        for s in shifts
+    ]
+    start = start_ds(pos, rows, cols)
+    compiled = HybridTracker(progress=False, ptv=ptv).track(frames, start)
+    monkeypatch.setattr(sp, "_numba", None)
+    assert not sp._use_numba("auto")
+    fallback = HybridTracker(progress=False, ptv=ptv).track(frames, start)
+    assert (compiled.status.values == T.tracked).all()
+    assert (compiled.status.values == fallback.status.values).all()
+    assert_allclose(compiled.u.values, fallback.u.values, rtol=0, atol=1e-9)
+    assert_allclose(compiled.v.values, fallback.v.values, rtol=0, atol=1e-9)
+    assert_allclose(compiled.zncc.values, fallback.zncc.values, rtol=0, atol=1e-9)
