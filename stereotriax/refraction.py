@@ -602,6 +602,24 @@ def _camera_rays(camera, uv) -> tuple[np.ndarray, np.ndarray]:
 # --- public classes ----------------------------------------------------------------
 
 
+def _project_points(medium, camera, xyz, outside, *, tol, max_iter):
+    """Forward projection shared by the cell and the window: checks, flags, Newton.
+
+    ``outside(X) -> bool`` marks points not in the water (flagged ``missed_cell``).
+    """
+    _check_project_args(tol, max_iter)
+    X = as_points("xyz", xyz, 3, allow_nan=True)
+    shape = X.shape[:-1]
+    X = X.reshape(-1, 3)
+    status = np.zeros(X.shape[0], dtype=np.int8)
+    finite = np.isfinite(X).all(axis=-1)
+    status[~finite] = _INVALID
+    with np.errstate(invalid="ignore"):
+        status[finite & outside(X)] = _MISSED
+    uv, status = _solve_project(medium, camera, X, status, tol=tol, max_iter=max_iter)
+    return uv.reshape(*shape, 2), status.reshape(shape)
+
+
 @dataclass(frozen=True, kw_only=True)
 class RefractiveCell:
     """A cylindrical cell wall between air and water (two coaxial cylinders).
@@ -775,30 +793,20 @@ class RefractiveCell:
         ``_solve_project``. The ray traced back from the returned pixel passes
         through the point.
         """
-        _check_project_args(tol, max_iter)
-        X = as_points("xyz", xyz, 3, allow_nan=True)
-        shape = X.shape[:-1]
-        X = X.reshape(-1, 3)
         _, _, centre, _, _ = _camera_frame(camera)
         if float(self.radial_distance(centre)) <= self.outer_radius:
             raise GeometryError(
                 f"the camera centre {centre.round(3).tolist()} is inside the cell's outer "
                 f"cylinder (radius {self.outer_radius} mm); move the camera or fix the cell axis"
             )
-        status = np.zeros(X.shape[0], dtype=np.int8)
-        finite = np.isfinite(X).all(axis=-1)
-        status[~finite] = _INVALID
-        with np.errstate(invalid="ignore"):
-            status[finite & (self.radial_distance(X) >= self.inner_radius)] = _MISSED
-        uv, status = _solve_project(
+        return _project_points(
             self._medium,
             camera,
-            X,
-            status,
+            xyz,
+            lambda X: self.radial_distance(X) >= self.inner_radius,
             tol=tol,
             max_iter=max_iter,
         )
-        return uv.reshape(*shape, 2), status.reshape(shape)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> RefractiveCell:
@@ -942,30 +950,20 @@ class FlatWindow:
         -----
         The same Newton solve as :meth:`RefractiveCell.project` (``_solve_project``).
         """
-        _check_project_args(tol, max_iter)
-        X = as_points("xyz", xyz, 3, allow_nan=True)
-        shape = X.shape[:-1]
-        X = X.reshape(-1, 3)
         _, _, centre, _, _ = _camera_frame(camera)
         if float(self.depth(centre)) >= 0.0:
             raise GeometryError(
                 f"the camera centre {centre.round(3).tolist()} is not on the air side of "
                 "the window; flip `normal` so that it points toward the camera"
             )
-        status = np.zeros(X.shape[0], dtype=np.int8)
-        finite = np.isfinite(X).all(axis=-1)
-        status[~finite] = _INVALID
-        with np.errstate(invalid="ignore"):
-            status[finite & (self.depth(X) <= self.thickness)] = _MISSED
-        uv, status = _solve_project(
+        return _project_points(
             self._medium,
             camera,
-            X,
-            status,
+            xyz,
+            lambda X: self.depth(X) <= self.thickness,
             tol=tol,
             max_iter=max_iter,
         )
-        return uv.reshape(*shape, 2), status.reshape(shape)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FlatWindow:
