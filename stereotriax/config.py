@@ -45,7 +45,7 @@ import numpy as np
 from stereotriax import io
 from stereotriax.errors import ConfigurationError
 
-__all__ = ["RunConfig", "load_config", "run_config"]
+__all__ = ["RunConfig", "check_keys", "load_config", "run_config"]
 
 _SECTIONS = {"output", "grid", "tracker", "test", "faces"}
 
@@ -72,6 +72,30 @@ def _need(table: dict, key: str, where: str, kind=None):
             f"{where}.{key} must be {getattr(kind, '__name__', kind)}; got {value!r}"
         )
     return value
+
+
+def check_keys(table: dict, valid, where: str) -> None:
+    """Refuse keys of a configuration table that are not in ``valid``.
+
+    A misspelt key (``chekpoint``, ``clock_ofset``) must not be ignored silently: the
+    message names the table, the unknown keys and every valid one.
+
+    Parameters
+    ----------
+    table
+        The parsed TOML table.
+    valid
+        The keys the table may hold.
+    where
+        How the message names the table, e.g. ``"[output]"`` or ``"faces[0].cameras[1]"``.
+    """
+    if not isinstance(table, dict):
+        raise ConfigurationError(f"{where} must be a table; got {table!r}")
+    unknown = sorted(set(table) - set(valid))
+    if unknown:
+        raise ConfigurationError(
+            f"{where} has unknown key(s) {unknown}; valid keys are {sorted(valid)}"
+        )
 
 
 def _build(cls, options: dict, where: str):
