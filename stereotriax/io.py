@@ -27,6 +27,7 @@ __all__ = [
     "atomic_path",
     "exif_time",
     "list_images",
+    "load_calibration_info",
     "load_cameras",
     "natural_key",
     "open_results",
@@ -296,28 +297,70 @@ class ImageSeries:
 # --- calibrations -------------------------------------------------------------------
 
 
-def save_cameras(path: str | os.PathLike, cameras: Mapping[str, object]) -> Path:
-    """Write named cameras (PinholeCamera) to a JSON file, atomically."""
+def save_cameras(
+    path: str | os.PathLike,
+    cameras: Mapping[str, object],
+    *,
+    calibration: Mapping[str, Mapping] | None = None,
+) -> Path:
+    """Write named cameras (PinholeCamera) to a JSON file, atomically.
+
+    Parameters
+    ----------
+    path
+        The JSON file.
+    cameras
+        ``{name: PinholeCamera}``.
+    calibration
+        Optional facts about each camera's calibration, ``{name: {key: value}}`` of
+        JSON-serialisable values, e.g. ``{"front_left": {"rms_px": 0.12, "n_points": 180}}``
+        (``rms_px``, the reprojection RMS in pixels, is what the pipeline uses to judge
+        stereo miss distances). Read back with :func:`load_calibration_info`.
+    """
     doc = {"format": "stereotriax-cameras", "version": 1}
     doc["cameras"] = {name: cam.to_dict() for name, cam in cameras.items()}
+    if calibration is not None:
+        unknown = sorted(set(calibration) - set(cameras))
+        if unknown:
+            raise ValueError(
+                f"calibration names camera(s) {unknown} that are not in cameras "
+                f"({sorted(cameras)})"
+            )
+        doc["calibration"] = {name: dict(info) for name, info in calibration.items()}
     path = Path(path)
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(doc, indent=2))
     return path
 
 
-def load_cameras(path: str | os.PathLike) -> dict:
-    """Read cameras written by :func:`save_cameras`: ``{name: PinholeCamera}``."""
-    from stereotriax.camera import PinholeCamera
-
+def _read_cameras_doc(path) -> dict:
     try:
         doc = json.loads(Path(path).read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise ConfigurationError(f"cannot read calibration file {str(path)!r}: {exc}") from exc
-    if doc.get("format") != "stereotriax-cameras":
+    if not isinstance(doc, dict) or doc.get("format") != "stereotriax-cameras":
         raise ConfigurationError(
             f"{str(path)!r} is not a stereotriax calibration file (no 'format' key)"
         )
+    return doc
+
+
+def load_calibration_info(path: str | os.PathLike) -> dict:
+    """The per-camera calibration facts :func:`save_cameras` stored: ``{name: dict}``.
+
+    Empty for a file written without ``calibration``.
+    """
+    info = _read_cameras_doc(path).get("calibration", {})
+    if not isinstance(info, dict):
+        raise ConfigurationError(f"calibration file {str(path)!r}: 'calibration' is not a table")
+    return info
+
+
+def load_cameras(path: str | os.PathLike) -> dict:
+    """Read cameras written by :func:`save_cameras`: ``{name: PinholeCamera}``."""
+    from stereotriax.camera import PinholeCamera
+
+    doc = _read_cameras_doc(path)
     if not isinstance(doc.get("cameras"), dict):
         raise ConfigurationError(
             f"calibration file {str(path)!r} has no 'cameras' table; write it with "

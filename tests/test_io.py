@@ -141,3 +141,18 @@ def test_config(tmp_path):
         io.read_config(bad)
     with pytest.raises(ConfigurationError, match="does not exist"):
         io.read_config(tmp_path / "none.toml")
+
+
+def test_calibration_info_round_trip(tmp_path):
+    from stereotriax.camera import PinholeCamera
+
+    cam = PinholeCamera.look_at(eye=[0, 75, -262.5], target=[0, 75, 0], f_px=900, size=(900, 1200))
+    path = io.save_cameras(
+        tmp_path / "cams.json", {"a": cam}, calibration={"a": {"rms_px": 0.12, "n_points": 40}}
+    )
+    assert io.load_calibration_info(path) == {"a": {"rms_px": 0.12, "n_points": 40}}
+    assert list(io.load_cameras(path)) == ["a"]
+    plain = io.save_cameras(tmp_path / "plain.json", {"a": cam})
+    assert io.load_calibration_info(plain) == {}
+    with pytest.raises(ValueError, match="not in cameras"):
+        io.save_cameras(tmp_path / "bad.json", {"a": cam}, calibration={"b": {}})
