@@ -261,6 +261,17 @@ class Test:
         so chunks of all cameras run in parallel; serial and parallel runs give
         identical results either way. ``"time"`` needs colour frames (paths or RGB
         arrays) for the coarse pass, as the first frame does.
+    dot_diameter
+        Diameter of the membrane's dots, mm, for the eccentricity correction of the
+        first-frame positions (:func:`stereotriax.eccentricity.correct_first_frame`):
+        each camera's offset between a dot's image centroid and the image of its
+        centre is predicted from the first frame's triangulated points (normals
+        radial from the fitted axis, or the cell's with ``axis="cell"``) and
+        subtracted from that camera's pixels of the dot in every frame; points are
+        triangulated from the corrected pixels. None (default): no correction.
+        Displacements and strains are unchanged to first order; absolute positions,
+        radii and volumes gain (at 1/4 of the paper's resolution through the cell,
+        about 0.02 mm per dot).
     """
 
     __test__ = False  # not a pytest test class
@@ -275,6 +286,7 @@ class Test:
         axis: str = "fitted",
         refine: bool = False,
         split: str = "cameras",
+        dot_diameter: float | None = None,
     ):
         faces = tuple(faces)
         if not faces or not all(isinstance(f, Face) for f in faces):
@@ -296,6 +308,14 @@ class Test:
         if split not in _SPLITS:
             raise ValueError(f"split must be one of {list(_SPLITS)}; got {split!r}")
         self.split = split
+        if dot_diameter is not None and not (
+            isinstance(dot_diameter, int | float) and 0 < dot_diameter < float("inf")
+        ):
+            raise ValueError(
+                f"dot_diameter must be the dots' diameter in mm (a positive number) or "
+                f"None for no eccentricity correction; got {dot_diameter!r}"
+            )
+        self.dot_diameter = None if dot_diameter is None else float(dot_diameter)
 
     def __repr__(self) -> str:
         return (
@@ -483,9 +503,11 @@ class Test:
         per_face = []
         for face in self.faces:
             labels, uv = match_views([tracks[c] for c in face.cameras])
+            uv = self._correct_eccentricity(face, labels, uv)
             tri = triangulate(list(face.cameras.values()), uv, face.cell, refine=self.refine)
             per_face.append(_points_dataset(face, labels, tri, times))
         points = _merge_faces(per_face)
+        points.attrs["eccentricity"] = self._eccentricity_note()
         mesh = StrainMesh.from_grid(points, layout=self.grid.layout)
         strains = mesh.strains(points, axis=self.axis)
         axial = xr.concat(
@@ -504,6 +526,48 @@ class Test:
         return Measurement(
             points=points, strains=strains, axial=axial, tracks=tracks, precision=precision
         )
+
+    def _correct_eccentricity(self, face: Face, labels, uv: np.ndarray) -> np.ndarray:
+        """Pixels ``(n_camera, n_time, n_label, 2)`` corrected for the dots' eccentricity.
+
+        The identity without ``dot_diameter``. Otherwise the first frame is
+        triangulated, each camera's per-target offsets are predicted from it and
+        subtracted from every frame (see
+        :func:`stereotriax.eccentricity.correct_first_frame` for why one correction
+        per target serves every frame); views too oblique to trust stay uncorrected.
+        """
+        if self.dot_diameter is None:
+            return uv
+        from stereotriax.eccentricity import correct_first_frame
+
+        out, offsets, used = correct_first_frame(
+            list(face.cameras.values()),
+            uv,
+            dot_diameter=self.dot_diameter,
+            cell=face.cell,
+            rows=labels.get_level_values(0).to_numpy(),
+            axis="cell" if self.axis == "cell" else "fitted",
+            refine=self.refine,
+        )
+        for name, off in zip(face.cameras, offsets, strict=True):
+            size = np.linalg.norm(off.offset, axis=-1)
+            log.info(
+                "eccentricity %s (normals from the %s axis): median %.4f px, max %.4f px, "
+                "%d of %d views uncorrected (too oblique or not seen)",
+                name,
+                used,
+                np.nanmedian(size) if np.isfinite(size).any() else np.nan,
+                np.nanmax(size) if np.isfinite(size).any() else np.nan,
+                int((off.status != 0).sum()),
+                off.status.size,
+            )
+        return out
+
+    def _eccentricity_note(self) -> str:
+        """The ``eccentricity`` attribute of the points: what was corrected."""
+        if self.dot_diameter is None:
+            return "none"
+        return f"first-frame offsets of {self.dot_diameter} mm dots subtracted"
 
     def _check_checkpoint(self, ckpt: Path, images, n: int) -> None:
         """Refuse to resume from a checkpoint made for other inputs or settings."""

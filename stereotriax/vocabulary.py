@@ -88,6 +88,13 @@ VARIABLES: Final[dict[str, Variable]] = {
     "v_centroid": V(
         "v of the dot's image centroid", "pixel", "area centroid of the projected outline"
     ),
+    "u_offset": V(
+        "eccentricity offset along u", "pixel", "dot's image centroid minus image of its centre"
+    ),
+    "v_offset": V(
+        "eccentricity offset along v", "pixel", "dot's image centroid minus image of its centre"
+    ),
+    "obliquity": V("angle between a dot's normal and the line of sight", "degree"),
     "drift_u": V("synthetic image drift along u", "pixel", "camera warming, tripod creep"),
     "drift_v": V("synthetic image drift along v", "pixel", "camera warming, tripod creep"),
     # world space
@@ -227,6 +234,11 @@ STATUS: Final[dict[str, StatusFlags]] = {
             "flat",
             "no_blob",
         ),
+    ),
+    # stereotriax.eccentricity.dot_offsets, per target and camera
+    "eccentricity": StatusFlags(
+        "eccentricity",
+        ("ok", "too_oblique", "facing_away", "projection_failed", "invalid_input"),
     ),
     # StrainMesh.strains
     "strain": StatusFlags("strain", ("ok", "missing_node", "degenerate")),
