@@ -202,7 +202,7 @@ def dot_offsets(
     axis_direction=(0.0, 1.0, 0.0),
     cell=None,
     max_obliquity: float = MAX_OBLIQUITY,
-    n_outline: int = 128,
+    n_outline: int = 256,
 ) -> DotOffsets:
     """Predict the offset between each dot's image centroid and the image of its centre.
 
@@ -229,7 +229,8 @@ def dot_offsets(
         ``too_oblique`` and a NaN offset (see the module docstring).
     n_outline : int
         Outline points per dot (the polygon's centroid converges as ``1/n_outline^2``;
-        128 is within 1e-5 px of the limit for the paper's dots at full resolution).
+        256 is within 5e-5 px of the limit for dots 120 px across: the sheet's at full
+        resolution).
 
     Returns
     -------
