@@ -20,6 +20,8 @@ from collections.abc import Sequence
 import numpy as np
 import xarray as xr
 
+from stereotriax._validation import check_choice
+
 __all__ = ["accuracy", "displacements", "move_displacements", "precision", "relative_to"]
 
 _AXES = ("x", "y", "z")
@@ -113,33 +115,70 @@ def precision(
     *,
     reference_target=None,
     windows: Sequence[int] = (1, 5),
+    drift: str = "rigid",
+    moving=None,
 ) -> xr.Dataset:
     """Scatter of stationary targets: standard deviation of displacement over time.
+
+    Three references are reported. ``"absolute"``: displacements as measured (camera
+    warming and tripod creep included). ``"relative"``: the paper's single reference,
+    displacements minus those of one target (Fig. 7(d-f)). ``"drift"``: displacements
+    minus the face's common motion estimated from many targets (their mean or best-fit
+    rigid motion), which is not limited by the noise of any one target.
 
     Parameters
     ----------
     points
         A stationary series: ``x``, ``y``, ``z`` (mm) over ``time`` and ``target``
-        (and optionally ``face``).
+        (and optionally ``face``), with coordinates ``row``, ``col`` when they come
+        from the pipeline.
     reference_target
-        Target label for relative displacements; default: the target nearest the
-        centroid of all targets in the first frame.
+        The single reference: a ``target`` label, a ``(row, col)`` grid label, or with
+        a ``face`` dimension a mapping ``{face: target}``. Default: per face, a plain,
+        well-seen dot: measured in every frame, off the reference row (``row == 0``)
+        and the reference column (``col == 0``, whose coloured dots have about half
+        the grey-level contrast), not ``moving``, nearest the centroid of the face's
+        targets in the first frame.
     windows
         Moving-average lengths over time (1 = raw), as the paper's 5-point average.
+    drift : {"rigid", "mean"}
+        The drift reference: per face and frame, the best-fit rigid motion (rotation
+        and translation, Kabsch) or the mean displacement of the reference set,
+        evaluated at every target and subtracted.
+    moving : array_like of bool or xarray.DataArray, optional
+        Targets that move (e.g. a region pushed by a stage while the rest stands
+        still), over ``target`` (or ``(face, target)``): left out of the drift
+        reference set and never chosen as the single reference; their displacements
+        are still reported against both references.
 
     Returns
     -------
     xarray.Dataset
         ``sd_x``, ``sd_y``, ``sd_z`` (mm) over ``(reference, window, [face,] target)``
-        with ``reference`` in ``("absolute", "relative")``; ``mean_sd_x`` etc. are their
-        means over targets. Standard deviations use ``ddof=1``.
+        with ``reference`` in ``("absolute", "relative", "drift")``; ``mean_sd_x``
+        etc. are their means over targets. Standard deviations use ``ddof=1``. The
+        single reference target's own relative displacement is zero by construction:
+        its ``"relative"`` scatter is NaN and it is left out of the means.
+        Attributes: ``reference_target`` (the single reference, ``face:target`` per
+        face), ``drift_reference`` (method and number of targets per face),
+        ``better_reference`` (``"relative"`` or ``"drift"``: the one with the smaller
+        raw mean scatter summed over x, y, z; quote that one, saying which),
+        ``n_frames``.
 
     Notes
     -----
     The paper (Fig. 7) finds 0.002 mm in X and Y and 0.003 mm in Z for relative
-    displacements over 45 frames, 0.001/0.002 mm with a 5-point moving average.
+    displacements over 45 frames, 0.001/0.002 mm with a 5-point moving average. A
+    single reference adds its own noise to every target (the scatter of a difference
+    of two equally noisy targets is ``sqrt(2)`` times each one's), so the drift
+    reference, averaged over N targets, is about ``sqrt(2)`` times finer; it removes
+    ``1/N`` of each target's own variance with it (negligible for the hundreds of a
+    face; the rigid fit removes about ``2/N``). The reference set is the targets
+    measured in every frame (not ``moving``), so it does not change over time. See
+    the Precision section of the Algorithms page of the docs.
     """
     _check_points(points)
+    check_choice("drift", drift, _DRIFTS)
     windows = [int(w) for w in windows]
     if any(w < 1 for w in windows) or not windows:
         raise ValueError(f"windows must be positive integers; got {windows}")
@@ -148,19 +187,31 @@ def precision(
         raise ValueError(
             f"precision needs more frames than the longest window ({max(windows)}); got {n_time}"
         )
+    still = _still_mask(points, moving)
     disp = displacements(points)
     if reference_target is None:
-        reference_target = _central_target(points.isel(time=0))
+        reference_target = _plain_target(points, still)
+    elif isinstance(reference_target, tuple):
+        reference_target = _target_of_label(points, reference_target)
     rel = relative_to(disp, reference_target)
-    modes = {"absolute": disp, "relative": rel}
+    rel = _blank_reference(rel, reference_target)
+    drifted, drift_note = _drift_removed(points, disp, still, drift)
+    modes = {"absolute": disp, "relative": rel, "drift": drifted}
     blocks = []
     for name, d in modes.items():
         per_window = [
             _moving_average(d, w).std("time", ddof=1).expand_dims(window=[w]) for w in windows
         ]
         blocks.append(xr.concat(per_window, "window").expand_dims(reference=[name]))
-    sd = xr.concat(blocks, "reference")
+    # the references keep different scalar coordinates: give back the points' own
+    sd = xr.concat([b.reset_coords(drop=True) for b in blocks], "reference")
     out = xr.Dataset({f"sd_{a}": sd[f"d{a}"] for a in _AXES})
+    labels = {
+        c: points[c]
+        for c in points.coords
+        if c not in points.dims and points[c].dims and set(points[c].dims) <= {"face", "target"}
+    }
+    out = out.assign_coords(labels)
     for a in _AXES:
         out[f"sd_{a}"].attrs = {
             "long_name": f"standard deviation of displacement along {a}",
@@ -172,8 +223,157 @@ def precision(
         out.attrs["reference_target"] = ",".join(f"{f}:{t}" for f, t in reference_target.items())
     else:
         out.attrs["reference_target"] = str(reference_target)
+    out.attrs["drift_reference"] = drift_note
+    raw = out.sel(window=windows[0])
+    total = {
+        r: float(sum(raw[f"mean_sd_{a}"].sel(reference=r).mean() for a in _AXES))
+        for r in ("relative", "drift")
+    }
+    out.attrs["better_reference"] = "drift" if total["drift"] <= total["relative"] else "relative"
     out.attrs["n_frames"] = int(n_time)
     return out
+
+
+_DRIFTS = ("rigid", "mean")
+
+
+def _still_mask(points: xr.Dataset, moving) -> xr.DataArray:
+    """Boolean DataArray over ``(face,) target``: True where not ``moving``."""
+    dims = tuple(d for d in ("face", "target") if d in points.dims)
+    shape = tuple(points.sizes[d] for d in dims)
+    coords = {d: points[d].values for d in dims if d in points.coords}
+    if moving is None:
+        m = np.zeros(shape, dtype=bool)
+    elif isinstance(moving, xr.DataArray):
+        if "target" not in moving.dims or set(moving.dims) - set(dims):
+            raise ValueError(
+                f"moving must be over 'target' (and optionally 'face'); got dims {moving.dims}"
+            )
+        m = moving.astype(bool).broadcast_like(points[_AXES[0]].isel(time=0, drop=True))
+        m = m.transpose(*dims).values
+    else:
+        m = np.asarray(moving, dtype=bool)
+        if m.shape == (points.sizes["target"],):
+            m = np.broadcast_to(m, shape)
+        if m.shape != shape:
+            raise ValueError(
+                f"moving must be a boolean array over target ({points.sizes['target']},) or "
+                f"{dims} {shape}; got shape {m.shape}"
+            )
+    return xr.DataArray(~m, dims=dims, coords=coords)
+
+
+def _plain_target(points: xr.Dataset, still: xr.DataArray):
+    """Per face: a plain dot seen in every frame, nearest the centroid (see precision)."""
+
+    def pick(f: xr.Dataset, ok: np.ndarray):
+        xyz = np.stack([f[a].values for a in _AXES], axis=-1)  # (time, target, 3)
+        seen = np.isfinite(xyz).all(axis=-1)
+        first = xyz[0]
+        if not seen[0].any():
+            raise ValueError("no target has finite coordinates in the first frame")
+        dist = np.linalg.norm(first - np.nanmean(first[seen[0]], axis=0), axis=-1)
+        plain = seen.all(axis=0) & ok
+        if "row" in f.coords and "col" in f.coords:
+            plain &= (f["row"].values != 0) & (f["col"].values != 0)
+        if not plain.any():  # nothing better: any target seen in the first frame
+            plain = seen[0]
+        return f["target"].values[int(np.argmin(np.where(plain, dist, np.inf)))]
+
+    pts = points.transpose("time", ..., "target")
+    if "face" in points.dims:
+        return {
+            str(face): pick(pts.sel(face=face), still.sel(face=face).values)
+            for face in points["face"].values
+        }
+    return pick(pts, still.values)
+
+
+def _target_of_label(points: xr.Dataset, label):
+    """The ``target`` of a ``(row, col)`` grid label."""
+    if not ("row" in points.coords and "col" in points.coords) or len(label) != 2:
+        raise ValueError(
+            f"reference_target {label!r}: a (row, col) label needs points with row and col "
+            "coordinates; or give a target label"
+        )
+    hit = (points["row"].values == label[0]) & (points["col"].values == label[1])
+    if not hit.any():
+        raise KeyError(f"reference target {label!r} (row, col) is not among the targets")
+    return points["target"].values[int(np.flatnonzero(hit)[0])]
+
+
+def _blank_reference(rel: xr.Dataset, target) -> xr.Dataset:
+    """NaN for the reference target's own relative displacement (zero by construction)."""
+    if isinstance(target, dict):
+        is_ref = xr.concat(
+            [rel["target"] == target[f] for f in rel["face"].values.astype(str)], "face"
+        ).assign_coords(face=rel["face"])
+    else:
+        is_ref = rel["target"] == target
+    out = rel.where(~is_ref)
+    for name in out.data_vars:
+        out[name].attrs = rel[name].attrs
+    return out
+
+
+def _drift_removed(points: xr.Dataset, disp: xr.Dataset, still: xr.DataArray, method: str):
+    """Displacements minus the common (mean or rigid) motion of the still targets."""
+    faces = list(points["face"].values) if "face" in points.dims else [None]
+    pts = points.transpose("time", ..., "target")
+    out = {f"d{a}": disp[f"d{a}"].transpose("time", ..., "target").copy() for a in _AXES}
+    notes = []
+    for face in faces:
+        sel = {} if face is None else {"face": face}
+        xyz = np.stack([pts[a].sel(sel).values for a in _AXES], axis=-1)  # (T, M, 3)
+        ok = np.isfinite(xyz).all(axis=-1).all(axis=0) & still.sel(sel).values
+        n_ref = int(ok.sum())
+        p0, p = xyz[0], xyz
+        used = method if n_ref >= 3 else "mean"
+        if used == "mean":
+            common = (
+                np.nanmean(p[:, ok] - p0[ok], axis=1) if n_ref else np.full((len(p), 3), np.nan)
+            )
+            moved = np.broadcast_to(common[:, None, :], p.shape)
+        else:
+            r, c, c0 = _rigid_fit(p0[ok], p[:, ok])
+            moved = np.einsum("tij,mj->tmi", r, p0) - np.einsum("tij,tj->ti", r, c0)[:, None]
+            moved = moved + c[:, None, :] - p0[None]
+        for i, a in enumerate(_AXES):
+            da = disp[f"d{a}"]
+            vals = da.transpose("time", ..., "target").sel(sel).values - moved[..., i]
+            if face is None:
+                out[f"d{a}"].values[...] = vals
+            else:
+                out[f"d{a}"].loc[{"face": face}] = vals
+        notes.append(("" if face is None else f"{face}:") + f"{used} motion of {n_ref} targets")
+    res = xr.Dataset(out)
+    for a in _AXES:
+        res[f"d{a}"].attrs = {
+            "long_name": f"displacement along world {a.upper()} relative to the drift",
+            "units": "mm",
+        }
+    return res, ",".join(notes)
+
+
+def _rigid_fit(p0: np.ndarray, p: np.ndarray):
+    """Best rigid motion per frame ``p ~ R (p0 - c0) + c``: ``(M, 3), (T, M, 3)``.
+
+    Returns ``R (T, 3, 3)``, ``c (T, 3)``, ``c0 (T, 3)`` (Kabsch, proper rotations).
+    """
+    c0 = p0.mean(axis=0)
+    c = p.mean(axis=1)
+    a = p0 - c0
+    b = p - c[:, None, :]
+    h = np.einsum("mi,tmj->tij", a, b)
+    u, _, vt = np.linalg.svd(h)
+    v = np.swapaxes(vt, -1, -2)
+    d = np.sign(np.linalg.det(v @ np.swapaxes(u, -1, -2)))
+    dm = np.zeros_like(h)
+    dm[..., 0, 0] = 1.0
+    dm[..., 1, 1] = 1.0
+    dm[..., 2, 2] = d
+    r = v @ dm @ np.swapaxes(u, -1, -2)
+    return r, c, np.broadcast_to(c0, c.shape)
 
 
 def move_displacements(points: xr.Dataset, moves: Sequence[tuple[int, int]]) -> xr.Dataset:
