@@ -3,8 +3,9 @@
 A circular dot seen in perspective (and on a curved surface, and through the cell's
 refraction) images as an oval whose area centroid is not the projection of the
 dot's centre. Triangulating the centroids of two such views puts the point off the
-surface: at 1/4 of the paper's resolution through the cell the error is about
-0.02 mm per dot, at full resolution up to 0.3 px in the image. Displacements barely
+surface: through the cell, the paper's front pair misplaces the specimen's 2.5 mm
+dots by 0.018 mm RMS, at 1/4 and at full resolution alike (a geometric error, in
+mm; the offsets reach 0.3 px at full resolution). Displacements barely
 notice (the offset is nearly constant while a dot moves a little), but absolute
 positions, radii, volumes, the fitted axis and a calibration from a sheet of dots
 (which carries the offsets into the camera) do.
@@ -50,6 +51,22 @@ move of the dot changes its offset by less than 0.001 px (7.5 mm: 0.007 px); a
 normal wrong by 1 degree by up to 0.008 px; the specimen axis 0.5 mm off by
 0.006 px; a dot diameter 1 % too large by 0.006 px (the offset grows as the
 diameter squared).
+
+Results
+-------
+``python benchmarks/accuracy_3d.py`` (the synthetic laboratory, ``CameraNoise.paper()``,
+specimen dots through the cell, pipeline ``Test.measure``): with the true cameras the
+RMS 3D error falls from 0.018 to 0.003 mm at 1/4 scale and from 0.018 to 0.0005 mm at
+full scale; calibrating from the rendered sheet with plain centroids puts the camera
+centres 0.11 mm off, :func:`calibrate_corrected` within 0.003 mm (1/4) and 0.0012 mm
+(full), and with those cameras the corrected dots are within 0.003 / 0.0006 mm RMS.
+
+Notes
+-----
+The paper calibrates from a sheet on the cell (Fig. 3c, Eq. 3) and concedes absolute
+accuracy for precision (section "Stereo-matching and 3D reconstruction"); Zhang et
+al. (2014), cited there, reach absolute coordinates in the order of 0.01 mm. The
+method is described on the Algorithms page of the docs.
 """
 
 from __future__ import annotations
@@ -245,8 +262,9 @@ def dot_offsets(
     polygon's centroid is exact to ``O(1/n_outline^2)``. The camera model is the
     paper's Eqs. (1)-(3) with distortion; through the cell, the ray tracing of
     Eqs. (5)-(6) inverted by ``RefractiveCell.project``. The paper concedes absolute
-    accuracy (section "Stereo-matching and 3D reconstruction"; Zhang et al. reach
-    about 0.01 mm); the Algorithms page of the docs describes this correction.
+    accuracy (introduction, and section "Stereo-matching and 3D reconstruction";
+    Zhang et al. reach the order of 0.01 mm); the Algorithms page of the docs
+    describes this correction.
     """
     if not isinstance(camera, PinholeCamera):
         raise TypeError(f"camera must be a PinholeCamera; got {type(camera).__name__}")
