@@ -265,6 +265,19 @@ def dot_offsets(
     accuracy (introduction, and section "Stereo-matching and 3D reconstruction";
     Zhang et al. reach the order of 0.01 mm); the Algorithms page of the docs
     describes this correction.
+
+    Examples
+    --------
+    A 4 mm dot facing the camera on its optical axis images symmetrically (no
+    offset); turned 45 degrees about the vertical, its image centroid moves towards
+    its nearer edge (which is to the left, ``-u``), the larger half of its image:
+
+    >>> cam = PinholeCamera.look_at(eye=(0, 0, 250), target=(0, 0, 0), f_px=3700,
+    ...                             size=(3648, 4864))
+    >>> c = 1 / np.sqrt(2)
+    >>> off = dot_offsets(cam, [[0, 0, 0], [0, 0, 0]], [[0, 0, 1], [c, 0, c]], 4.0)
+    >>> (off.offset.round(3) + 0.0).tolist(), off.obliquity.round(1).tolist()
+    ([[0.0, 0.0], [-0.118, 0.0]], [0.0, 45.0])
     """
     if not isinstance(camera, PinholeCamera):
         raise TypeError(f"camera must be a PinholeCamera; got {type(camera).__name__}")
