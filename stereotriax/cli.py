@@ -1,4 +1,9 @@
-"""Command line: ``stereotriax demo`` and ``stereotriax run CONFIG.toml``."""
+"""Command line: ``stereotriax demo``, ``stereotriax run CONFIG.toml``, ``stereotriax export``.
+
+``-v``/``--verbose`` (log progress) is accepted before or after the sub-command:
+``stereotriax -v run test.toml`` and ``stereotriax run test.toml -v`` are the same.
+``python -m stereotriax`` is the same command.
+"""
 
 from __future__ import annotations
 
@@ -56,6 +61,21 @@ def _run(args) -> int:
     return 0
 
 
+def _export(args) -> int:
+    from stereotriax.export import export_csv
+
+    for path in export_csv(args.results, args.out):
+        print(f"wrote {path}")
+    return 0
+
+
+def _verbose(parser) -> None:
+    # SUPPRESS: a sub-parser's default must not overwrite a -v given before the command
+    parser.add_argument(
+        "-v", "--verbose", action="store_true", default=argparse.SUPPRESS, help="log progress"
+    )
+
+
 def main(argv=None) -> int:
     """Entry point of the ``stereotriax`` command."""
     parser = argparse.ArgumentParser(
@@ -69,6 +89,7 @@ def main(argv=None) -> int:
     demo = sub.add_parser("demo", help="run the whole pipeline on a built-in synthetic test")
     demo.add_argument("--out", default="stereotriax-demo", help="output folder")
     demo.add_argument("--quick", action="store_true", help="fewer frames (for tests)")
+    _verbose(demo)
     demo.set_defaults(func=_demo)
 
     run = sub.add_parser("run", help="measure a test described by a TOML configuration")
@@ -77,7 +98,16 @@ def main(argv=None) -> int:
     where.add_argument("--workers", type=int, default=1, help="local processes (cameras)")
     where.add_argument("--scheduler", default=None, help="dask.distributed scheduler address")
     run.add_argument("--quiet", action="store_true", help="no progress bars")
+    _verbose(run)
     run.set_defaults(func=_run)
+
+    export = sub.add_parser("export", help="write tidy CSV files of a results file")
+    export.add_argument("results", help="results file written by 'stereotriax run' (.nc)")
+    export.add_argument(
+        "--out", default=None, help="output folder (default: <results stem>_csv beside it)"
+    )
+    _verbose(export)
+    export.set_defaults(func=_export)
 
     args = parser.parse_args(argv)
     logging.basicConfig(

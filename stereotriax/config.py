@@ -5,6 +5,8 @@ Example (paths are relative to the configuration file)::
     [output]
     path = "results.nc"          # .nc (netCDF) or .zarr
     checkpoint = "checkpoint"    # optional: resumable run
+    report = "report"            # optional: figures folder (default "report"; false: none)
+    report_frames = [10, 40, -1] # optional: frames of the strain maps (default 3 spread)
 
     [grid]                       # TargetGrid options
     layout = "square"
@@ -18,10 +20,38 @@ Example (paths are relative to the configuration file)::
     [test]
     stationary = [0, 10]         # optional: frames [start, stop) at rest -> precision
     chunk = 50
+    axis = "cell"                # optional: radial-strain frame (default: see rig.Test)
+    refine = false
+    split = "cameras"
+    miss_tolerance = 5.0         # points missing by more x the expected miss are flagged
+
+    [specimen]                   # optional; needed for global strains and the stiffness
+    height = 150.0               # H0, mm (initial height)
+    diameter = 75.0              # D0, mm (initial diameter)
+    dot_diameter = 3.0           # mm, optional: the targets' printed diameter (recorded)
+    mid_height = 75.0            # optional: world y (mm) of mid-height; default the
+                                 # middle of the span the targets cover
+
+    [log]                        # optional: the loading frame's test log (CSV)
+    path = "log.csv"
+    time_offset = 0.0            # s added to the log's clock to put it on the photos'
+    separator = ","              # optional CSV options
+    decimal = "."
+    max_gap = 600.0              # optional: longest log interval (s) to interpolate over
+    negate = ["volume_change"]   # optional: quantities logged with the opposite sign
+    [log.columns]                # our name -> the CSV's column name; omit what is not logged
+    time = "datetime"
+    axial_load = "load_kN"       # or deviator_stress = "q_kPa"
+    cell_pressure = "cell_kPa"
+    pore_pressure = "pore_kPa"
+    ram_displacement = "ext_disp_mm"
+    volume_change = "dV_mm3"
+    [log.units]                  # optional; defaults kN, kPa, mm, mm3, s
+    axial_load = "N"
 
     [[faces]]
     name = "front"
-    calibration = "cameras.json" # stereotriax.io.save_cameras file
+    calibration = "cameras.json" # stereotriax.io.save_cameras file (with rms_px facts)
     cell = { outer_radius = 133.0, inner_radius = 115.0 }   # omit for air
 
     [[faces.cameras]]
@@ -32,10 +62,41 @@ Example (paths are relative to the configuration file)::
     [[faces.cameras]]
     name = "front_right"
     images = "photos/front_right"
+
+Every table refuses keys it does not know (:func:`check_keys`), naming the valid ones.
+
+Time
+----
+The photos' clock is the EXIF time of each camera plus its ``clock_offset``; the
+results' ``time`` is seconds since the first photo of the first camera. When the
+log's time column holds date-times (ISO 8601 recommended), they are aligned to the
+photos' EXIF date-times directly, plus ``time_offset``; a time zone in the log is
+dropped (the wall-clock time is kept), since EXIF times carry none. When it holds
+numbers, they are seconds (or ``[log.units] time = "min"`` / ``"h"``) on the photos'
+elapsed clock, plus ``time_offset``. The log is then interpolated linearly to each
+photo's time (:func:`stereotriax.triaxial.align`).
+
+Units and signs
+---------------
+``[log.units]`` converts each column to the library's units: ``axial_load`` in N, kN
+or MN; ``deviator_stress``, ``cell_pressure``, ``pore_pressure`` in Pa, kPa, MPa,
+bar or psi; ``ram_displacement`` in um, mm, cm, m or in; ``volume_change`` in mm3,
+cm3, ml, l or m3; ``time`` (numbers only) in s, min or h. The signs are those of
+:mod:`stereotriax.triaxial`: ram displacement positive when the specimen shortens,
+volume change positive when water leaves the specimen; name a quantity in
+``negate`` when the log counts it the other way.
+
+Regression strain
+-----------------
+With ``[specimen] height``, the regression axial strain uses the specimen's ends,
+``mid_height -/+ H0/2``: "whole" takes every target between them and
+"middle_third" those within ``H0/6`` of mid-height (the paper's ``H/3``).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,9 +106,43 @@ import numpy as np
 from stereotriax import io
 from stereotriax.errors import ConfigurationError
 
-__all__ = ["RunConfig", "check_keys", "load_config", "run_config"]
+__all__ = ["LOG_UNITS", "RunConfig", "check_keys", "load_config", "read_log", "run_config"]
 
-_SECTIONS = {"output", "grid", "tracker", "test", "faces"}
+_SECTIONS = {"output", "grid", "tracker", "test", "specimen", "log", "faces"}
+_OUTPUT_KEYS = {"path", "checkpoint", "report", "report_frames"}
+_TEST_KEYS = {"stationary", "chunk", "axis", "refine", "split", "miss_tolerance"}
+_SPECIMEN_KEYS = {"height", "diameter", "dot_diameter", "mid_height"}
+_LOG_KEYS = {
+    "path",
+    "time_offset",
+    "columns",
+    "units",
+    "negate",
+    "separator",
+    "decimal",
+    "max_gap",
+}
+_FACE_KEYS = {"name", "calibration", "cell", "cameras"}
+_CAMERA_KEYS = {"name", "images", "clock_offset"}
+_QUANTITIES = (
+    "axial_load",
+    "deviator_stress",
+    "cell_pressure",
+    "pore_pressure",
+    "ram_displacement",
+    "volume_change",
+)
+_PRESSURE = {"Pa": 1e-3, "kPa": 1.0, "MPa": 1e3, "bar": 100.0, "psi": 6.894757293168361}
+#: Accepted units of each test-log column and their factor to the library's unit.
+LOG_UNITS: dict[str, dict[str, float]] = {
+    "time": {"s": 1.0, "min": 60.0, "h": 3600.0},
+    "axial_load": {"N": 1e-3, "kN": 1.0, "MN": 1e3},
+    "deviator_stress": _PRESSURE,
+    "cell_pressure": _PRESSURE,
+    "pore_pressure": _PRESSURE,
+    "ram_displacement": {"um": 1e-3, "mm": 1.0, "cm": 10.0, "m": 1e3, "in": 25.4},
+    "volume_change": {"mm3": 1.0, "cm3": 1e3, "ml": 1e3, "mL": 1e3, "l": 1e6, "L": 1e6, "m3": 1e9},
+}
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +156,10 @@ class RunConfig:
     output: Path
     checkpoint: Path | None
     stationary: slice | None
+    specimen: dict = dataclasses.field(default_factory=dict)  # height, diameter, ... (mm)
+    log: dict | None = None  # the checked [log] table, its path resolved
+    report: Path | None = None
+    report_frames: tuple | None = None
 
 
 def _need(table: dict, key: str, where: str, kind=None):
@@ -107,6 +206,201 @@ def _build(cls, options: dict, where: str):
         raise ConfigurationError(f"[{where}]: {exc}") from exc
 
 
+def _number(table: dict, key: str, where: str, *, positive=False, default=None):
+    if key not in table:
+        return default
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
+        raise ConfigurationError(f"{where}.{key} must be a finite number; got {value!r}")
+    if positive and not value > 0:
+        raise ConfigurationError(f"{where}.{key} must be positive; got {value!r}")
+    return float(value)
+
+
+def _init_keys(cls) -> set:
+    if dataclasses.is_dataclass(cls):
+        return {f.name for f in dataclasses.fields(cls) if f.init}
+    return set(inspect.signature(cls.__init__).parameters) - {"self"}
+
+
+def _specimen(cfg: dict) -> dict:
+    table = cfg.get("specimen", {})
+    check_keys(table, _SPECIMEN_KEYS, "[specimen]")
+    out = {}
+    for key in ("height", "diameter", "dot_diameter"):
+        value = _number(table, key, "[specimen]", positive=True)
+        if value is not None:
+            out[key] = value
+    mid = _number(table, "mid_height", "[specimen]")
+    if mid is not None:
+        out["mid_height"] = mid
+    return out
+
+
+def _log_table(cfg: dict, root: Path) -> dict | None:
+    if "log" not in cfg:
+        return None
+    table = cfg["log"]
+    check_keys(table, _LOG_KEYS, "[log]")
+    path = root / _need(table, "path", "[log]", str)
+    if not path.is_file():
+        raise ConfigurationError(f"[log].path: the test log {str(path)!r} does not exist")
+    columns = _need(table, "columns", "[log]", dict)
+    check_keys(columns, {"time", *_QUANTITIES}, "[log.columns]")
+    _need(columns, "time", "[log.columns]", str)
+    for key, col in columns.items():
+        if not isinstance(col, str):
+            raise ConfigurationError(f"[log.columns].{key} must be a column name; got {col!r}")
+    if "axial_load" in columns and "deviator_stress" in columns:
+        raise ConfigurationError(
+            "[log.columns] maps both axial_load and deviator_stress; map one (q is computed "
+            "from the axial load and the corrected area, or taken as logged)"
+        )
+    units = table.get("units", {})
+    check_keys(units, set(LOG_UNITS), "[log.units]")
+    for key, unit in units.items():
+        if unit not in LOG_UNITS[key]:
+            raise ConfigurationError(
+                f"[log.units].{key} = {unit!r} is not a known unit; use one of "
+                f"{sorted(LOG_UNITS[key])}"
+            )
+    negate = table.get("negate", [])
+    if not isinstance(negate, list) or not set(negate) <= set(_QUANTITIES):
+        raise ConfigurationError(
+            f"[log].negate must be a list of quantities among {list(_QUANTITIES)}; got {negate!r}"
+        )
+    for key in ("separator", "decimal"):
+        if key in table and not (isinstance(table[key], str) and len(table[key]) >= 1):
+            raise ConfigurationError(f"[log].{key} must be a string; got {table[key]!r}")
+    return {
+        "path": path,
+        "time_offset": _number(table, "time_offset", "[log]", default=0.0),
+        "max_gap": _number(table, "max_gap", "[log]", positive=True),
+        "columns": dict(columns),
+        "units": dict(units),
+        "negate": list(negate),
+        "separator": table.get("separator", ","),
+        "decimal": table.get("decimal", "."),
+    }
+
+
+def read_log(spec: dict, photo_start=None):
+    """Read the test log a ``[log]`` table describes, on the photos' elapsed clock.
+
+    Parameters
+    ----------
+    spec
+        The checked ``[log]`` table (``RunConfig.log``).
+    photo_start : numpy.datetime64, optional
+        EXIF date-time of the first photo of the first camera (after its clock
+        offset): the origin of the photos' clock. Needed when the log's time column
+        holds date-times.
+
+    Returns
+    -------
+    xr.Dataset over ``time`` (s on the photos' clock)
+        The logged quantities in the library's units (kN, kPa, mm, mm3), see
+        :func:`stereotriax.triaxial.read_test_log`, plus ``deviator_stress`` (kPa) when
+        logged.
+    """
+    import pandas as pd
+
+    from stereotriax.triaxial import LOG_COLUMNS, read_test_log
+
+    path = spec["path"]
+    try:
+        frame = pd.read_csv(path, sep=spec["separator"], decimal=spec["decimal"])
+    except (OSError, ValueError) as exc:
+        raise ConfigurationError(f"[log].path: cannot read {str(path)!r} as CSV: {exc}") from exc
+    cols = spec["columns"]
+    missing = {k: c for k, c in cols.items() if c not in frame.columns}
+    if missing:
+        raise ConfigurationError(
+            f"[log.columns]: the test log {str(path)!r} lacks the column(s) {missing} (our "
+            f"name: its column); it has {list(frame.columns)}"
+        )
+    units = spec["units"]
+    raw_t = frame[cols["time"]]
+    if pd.api.types.is_numeric_dtype(raw_t):
+        t = raw_t.to_numpy(dtype=float) * LOG_UNITS["time"][units.get("time", "s")]
+    else:
+        if "time" in units:
+            raise ConfigurationError(
+                "[log.units].time applies to a numeric time column; the log's time column "
+                f"{cols['time']!r} holds date-times"
+            )
+        try:
+            dt = pd.to_datetime(raw_t)
+        except (ValueError, TypeError) as exc:
+            raise ConfigurationError(
+                f"[log.columns].time: column {cols['time']!r} holds neither numbers (seconds) "
+                f"nor date-times (e.g. 2026-03-01T10:15:00): {exc}"
+            ) from exc
+        if dt.dt.tz is not None:
+            dt = dt.dt.tz_localize(None)
+        if photo_start is None or np.isnat(photo_start):
+            raise ConfigurationError(
+                "[log]: the log's times are date-times but the photos carry no EXIF time; "
+                "give the log's time in seconds since the first photo instead"
+            )
+        stamp = dt.to_numpy().astype("datetime64[ns]")
+        t = (stamp - np.datetime64(photo_start, "ns")) / np.timedelta64(1, "s")
+    data = {"time": t + spec["time_offset"]}
+    for name in _QUANTITIES:
+        if name in cols:
+            try:
+                v = pd.to_numeric(frame[cols[name]]).to_numpy(dtype=float)
+            except (ValueError, TypeError) as exc:
+                raise ConfigurationError(
+                    f"[log.columns].{name}: column {cols[name]!r} is not numeric"
+                ) from exc
+            v = v * LOG_UNITS[name][units.get(name, _default_unit(name))]
+            data[name] = -v if name in spec["negate"] else v
+    df = pd.DataFrame(data)
+    mapping = {k: (k if k in df else None) for k in LOG_COLUMNS}
+    try:
+        ds = read_test_log(df, columns=mapping)
+    except ValueError as exc:
+        raise ConfigurationError(f"[log] {str(path)!r}: {exc}") from exc
+    if "deviator_stress" in df:
+        ds["deviator_stress"] = ("time", df["deviator_stress"].to_numpy())
+    from stereotriax.vocabulary import annotate
+
+    ds = annotate(ds)
+    ds.attrs["source"] = str(path)
+    return ds
+
+
+def _default_unit(name: str) -> str:
+    return {"axial_load": "kN", "ram_displacement": "mm", "volume_change": "mm3"}.get(name, "kPa")
+
+
+def _output(cfg: dict, root: Path):
+    out = _need(cfg, "output", "the configuration", dict)
+    check_keys(out, _OUTPUT_KEYS, "[output]")
+    output = root / _need(out, "path", "[output]", str)
+    checkpoint = root / _need(out, "checkpoint", "[output]", str) if "checkpoint" in out else None
+    report = out.get("report", "report")
+    if report is False:
+        report = None
+    elif isinstance(report, str) and report:
+        report = root / report
+    else:
+        raise ConfigurationError(f"[output].report must be a folder name or false; got {report!r}")
+    frames = out.get("report_frames")
+    if frames is not None:
+        if not (
+            isinstance(frames, list)
+            and frames
+            and all(isinstance(f, int) and not isinstance(f, bool) for f in frames)
+        ):
+            raise ConfigurationError(
+                f"[output].report_frames must be a list of frame indices; got {frames!r}"
+            )
+        frames = tuple(frames)
+    return output, checkpoint, report, frames
+
+
 def load_config(path) -> RunConfig:
     """Read and check a run configuration; every error names the key at fault."""
     from stereotriax.refraction import RefractiveCell
@@ -117,22 +411,36 @@ def load_config(path) -> RunConfig:
     path = Path(path)
     cfg = io.read_config(path)
     root = path.parent
-    unknown = set(cfg) - _SECTIONS
-    if unknown:
-        raise ConfigurationError(
-            f"unknown section(s) {sorted(unknown)}; valid sections are {sorted(_SECTIONS)}"
-        )
-    out = _need(cfg, "output", "the configuration", dict)
-    output = root / _need(out, "path", "[output]", str)
-    checkpoint = root / out["checkpoint"] if "checkpoint" in out else None
-    grid = _build(TargetGrid, cfg.get("grid", {}), "grid")
-    tracker = _build(HybridTracker, {"progress": True, **cfg.get("tracker", {})}, "tracker")
+    check_keys(cfg, _SECTIONS, "the configuration (sections)")
+    output, checkpoint, report, frames = _output(cfg, root)
+    grid_opts = cfg.get("grid", {})
+    check_keys(grid_opts, _init_keys(TargetGrid), "[grid]")
+    grid = _build(TargetGrid, grid_opts, "grid")
+    tracker_opts = cfg.get("tracker", {})
+    check_keys(tracker_opts, _init_keys(HybridTracker), "[tracker]")
+    tracker = _build(HybridTracker, {"progress": True, **tracker_opts}, "tracker")
     test_opts = dict(cfg.get("test", {}))
+    check_keys(test_opts, _TEST_KEYS, "[test]")
     stationary = test_opts.pop("stationary", None)
     if stationary is not None:
-        if not (isinstance(stationary, list) and len(stationary) == 2):
-            raise ConfigurationError("[test] stationary must be [start, stop] frame indices")
+        if not (
+            isinstance(stationary, list)
+            and len(stationary) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) for v in stationary)
+            and 0 <= stationary[0] < stationary[1]
+        ):
+            raise ConfigurationError(
+                f"[test] stationary must be [start, stop] frame indices with "
+                f"0 <= start < stop; got {stationary!r}"
+            )
         stationary = slice(int(stationary[0]), int(stationary[1]))
+    specimen = _specimen(cfg)
+    log_spec = _log_table(cfg, root)
+    if log_spec is not None and not {"height", "diameter"} <= set(specimen):
+        log.warning(
+            "[log] without [specimen] height and diameter: no global strains and no "
+            "area correction of q"
+        )
 
     faces_cfg = _need(cfg, "faces", "the configuration", list)
     if not faces_cfg:
@@ -140,22 +448,37 @@ def load_config(path) -> RunConfig:
     faces, series = [], {}
     for i, f in enumerate(faces_cfg):
         where = f"faces[{i}]"
+        check_keys(f, _FACE_KEYS, where)
         name = _need(f, "name", where, str)
         calib = root / _need(f, "calibration", where, str)
         cameras = io.load_cameras(calib)
+        info = io.load_calibration_info(calib)
         cell = None
         if "cell" in f:
+            check_keys(f["cell"], _init_keys(RefractiveCell), f"{where}.cell")
             cell = _build(RefractiveCell, f["cell"], f"{where}.cell")
-        chosen = {}
+        chosen, rms = {}, {}
         for j, c in enumerate(_need(f, "cameras", where, list)):
             cw = f"{where}.cameras[{j}]"
+            check_keys(c, _CAMERA_KEYS, cw)
             cname = _need(c, "name", cw, str)
             if cname not in cameras:
                 raise ConfigurationError(
                     f"{cw}: camera {cname!r} is not in {str(calib)!r} (it has {sorted(cameras)})"
                 )
             chosen[cname] = cameras[cname]
-            offset = float(c.get("clock_offset", 0.0))
+            if isinstance(info.get(cname), dict) and "rms_px" in info[cname]:
+                rms[cname] = info[cname]["rms_px"]
+            else:
+                log.warning(
+                    "%s: %s carries no rms_px for camera %r; its stereo miss distances are "
+                    "judged against a %.2g px calibration error (rig.DEFAULT_RMS_PX)",
+                    cw,
+                    calib.name,
+                    cname,
+                    _default_rms(),
+                )
+            offset = _number(c, "clock_offset", cw, default=0.0)
             folder = root / _need(c, "images", cw, str)
             try:
                 series[cname] = io.ImageSeries.from_folder(
@@ -164,18 +487,32 @@ def load_config(path) -> RunConfig:
             except FileNotFoundError as exc:
                 raise ConfigurationError(f"{cw}.images: {exc}") from exc
         try:
-            faces.append(Face(name=name, cameras=chosen, cell=cell))
+            faces.append(Face(name=name, cameras=chosen, cell=cell, rms_px=rms))
         except (TypeError, ValueError) as exc:
             raise ConfigurationError(f"{where}: {exc}") from exc
     try:
         test = Test(faces, grid=grid, tracker=tracker, **test_opts)
     except TypeError as exc:
-        raise ConfigurationError(f"[test] has an unknown option: {exc}") from exc
+        raise ConfigurationError(f"[test]: {exc}") from exc
     except ValueError as exc:
         raise ConfigurationError(f"[test]: {exc}") from exc
     return RunConfig(
-        test=test, series=series, output=output, checkpoint=checkpoint, stationary=stationary
+        test=test,
+        series=series,
+        output=output,
+        checkpoint=checkpoint,
+        stationary=stationary,
+        specimen=specimen,
+        log=log_spec,
+        report=report,
+        report_frames=frames,
     )
+
+
+def _default_rms() -> float:
+    from stereotriax.rig import DEFAULT_RMS_PX
+
+    return DEFAULT_RMS_PX
 
 
 def _frame_times(series: dict) -> np.ndarray:
@@ -250,4 +587,27 @@ def run_config(
 
         with ProcessPoolExecutor(max_workers=workers) as pool:
             m = test.measure(images, executor=pool, **kwargs)
-    return m.to_netcdf(rc.output)
+    spec = rc.specimen
+    test_log = None
+    if rc.log is not None:
+        start = next(iter(rc.series.values())).times[0]
+        test_log = read_log(rc.log, photo_start=start)
+    m = m.analyse(
+        test_log=test_log,
+        max_gap=None if rc.log is None else rc.log["max_gap"],
+        height=spec.get("height"),
+        diameter=spec.get("diameter"),
+        mid_height=spec.get("mid_height"),
+    )
+    if "dot_diameter" in spec:
+        m.points.attrs["dot_diameter_mm"] = spec["dot_diameter"]
+    out = m.to_netcdf(rc.output)
+    if rc.report is not None:
+        from stereotriax.report import write_report
+
+        write_report(m, rc.report, frames=rc.report_frames, radius=_radius(spec))
+    return out
+
+
+def _radius(spec: dict) -> float | None:
+    return 0.5 * spec["diameter"] if "diameter" in spec else None

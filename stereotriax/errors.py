@@ -17,6 +17,7 @@ __all__ = [
     "DetectionError",
     "GeometryError",
     "ImageReadError",
+    "StereoConsistencyError",
     "StereotriaxError",
     "TrackingError",
 ]
@@ -48,3 +49,11 @@ class ConfigurationError(StereotriaxError, ValueError):
 
 class ImageReadError(StereotriaxError, OSError):
     """An image file is missing, truncated or cannot be decoded."""
+
+
+class StereoConsistencyError(StereotriaxError, ValueError):
+    """The rays of a face's cameras do not meet where the calibration says they should.
+
+    Likely causes: cameras swapped, a wrong calibration file, a wrong cell (see
+    docs/reliability.md, "Stereo consistency").
+    """

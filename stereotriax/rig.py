@@ -28,22 +28,44 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
-from stereotriax import assess, io
+from stereotriax import assess, io, triaxial
+from stereotriax._validation import check_choice
 from stereotriax.camera import PinholeCamera
-from stereotriax.errors import ImageReadError
-from stereotriax.strain import StrainMesh, regression_axial_strain
+from stereotriax.errors import ImageReadError, StereoConsistencyError
+from stereotriax.strain import StrainMesh, face_average, regression_axial_strain
 from stereotriax.targets import TargetGrid
 from stereotriax.tracking import HybridTracker
 from stereotriax.triangulate import triangulate
 from stereotriax.vocabulary import STATUS, annotate
 
-__all__ = ["Face", "Measurement", "Test", "match_views"]
+__all__ = [
+    "DEFAULT_RMS_PX",
+    "FACE_MISS_RATIO",
+    "MIN_RMS_PX",
+    "Face",
+    "Measurement",
+    "Test",
+    "check_stereo",
+    "expected_miss_distance",
+    "match_views",
+]
 
 log = logging.getLogger(__name__)
 
 _TRACKED = (STATUS["tracking"].tracked, STATUS["tracking"].corrected)
 _SPLITS = ("cameras", "time")
 _UNLABELLED = np.iinfo(np.int64).min
+_AXES = ("cell", "fitted", "rigid")
+_TRI = STATUS["triangulation"]
+
+#: Calibration RMS (pixel) assumed for a camera whose calibration file carries none.
+DEFAULT_RMS_PX = 0.5
+#: Floor of the per-camera pixel error (pixel): tracking noise and model errors that a
+#: calibration's reprojection RMS does not see.
+MIN_RMS_PX = 0.1
+#: A face whose median first-frame miss distance exceeds this many times what its
+#: calibration allows stops the run (:class:`~stereotriax.errors.StereoConsistencyError`).
+FACE_MISS_RATIO = 3.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -59,11 +81,17 @@ class Face:
     cell
         :class:`~stereotriax.refraction.RefractiveCell`, a
         :class:`~stereotriax.refraction.FlatWindow`, or None in air.
+    rms_px
+        Reprojection RMS (pixel) of each camera's calibration
+        (``io.load_calibration_info(path)[name]["rms_px"]``); cameras without one are
+        taken at :data:`DEFAULT_RMS_PX`. Sets the ray miss distance the face accepts
+        (:func:`expected_miss_distance`).
     """
 
     name: str
     cameras: Mapping[str, PinholeCamera]
     cell: object | None = None
+    rms_px: Mapping[str, float] | None = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
@@ -79,6 +107,26 @@ class Face:
         object.__setattr__(self, "cameras", cams)
         if self.cell is not None and not hasattr(self.cell, "trace_pixels"):
             raise TypeError("cell must be a RefractiveCell, a FlatWindow or None")
+        rms = {} if self.rms_px is None else dict(self.rms_px)
+        extra = sorted(set(rms) - set(cams))
+        if extra:
+            raise ValueError(
+                f"rms_px of face {self.name!r} names camera(s) {extra} it does not have "
+                f"({sorted(cams)})"
+            )
+        for key, value in rms.items():
+            if isinstance(value, bool) or not (
+                isinstance(value, int | float | np.floating) and np.isfinite(value) and value > 0
+            ):
+                raise ValueError(
+                    f"rms_px[{key!r}] of face {self.name!r} must be a positive number of "
+                    f"pixels; got {value!r}"
+                )
+        object.__setattr__(self, "rms_px", {k: float(v) for k, v in rms.items()})
+
+    def pixel_error(self, camera: str) -> float:
+        """The pixel error (pixel) assumed for ``camera``: ``max(rms_px, MIN_RMS_PX)``."""
+        return max(self.rms_px.get(camera, DEFAULT_RMS_PX), MIN_RMS_PX)
 
 
 def match_views(tracks: Sequence[xr.Dataset]) -> tuple[pd.MultiIndex, np.ndarray]:
@@ -120,16 +168,83 @@ def match_views(tracks: Sequence[xr.Dataset]) -> tuple[pd.MultiIndex, np.ndarray
     return labels, uv
 
 
-def _points_dataset(face: Face, labels, tri, times) -> xr.Dataset:
+def expected_miss_distance(face: Face, points: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """The ray miss distance (mm) a face's calibration allows at each point.
+
+    Each view's pixel error, ``s_c = max(rms_px_c, MIN_RMS_PX)`` pixels (the camera's
+    calibration RMS, :data:`DEFAULT_RMS_PX` when its file carries none), is turned
+    into millimetres at the point by the pixel footprint ``|X - C_c| / f_c`` (distance
+    from the camera centre ``C_c`` to the point over the focal length
+    ``f_c = sqrt(fx fy)`` in pixels); the expectation is their RMS over the views
+    used::
+
+        expected = sqrt(mean_c (s_c |X - C_c| / f_c)^2)
+
+    Through a cell the straight-line footprint overestimates the true one (refraction
+    narrows the ray bundle in the water), so the threshold errs on the lenient side.
+    For two views whose rays carry independent errors of ``sigma`` mm, the miss
+    distance (RMS distance of the point to the rays) is about ``0.5 sigma``.
+
+    Parameters
+    ----------
+    face
+        The face (its cameras and ``rms_px``).
+    points : ndarray, shape (..., 3)
+        Triangulated points (mm), NaN where unknown.
+    uv : ndarray, shape (n_camera, ..., 2)
+        The pixels triangulated, NaN where a camera does not see the point.
+
+    Returns
+    -------
+    ndarray, shape (...,)
+        The expected miss distance (mm); NaN where the point is NaN.
+    """
+    pts = np.asarray(points, dtype=float)
+    uv = np.asarray(uv, dtype=float)
+    cams = list(face.cameras)
+    if uv.shape[0] != len(cams) or uv.shape[1:-1] != pts.shape[:-1]:
+        raise ValueError(
+            f"uv must have shape ({len(cams)}, {', '.join(map(str, pts.shape[:-1]))}, 2); "
+            f"got {uv.shape}"
+        )
+    total = np.zeros(pts.shape[:-1])
+    count = np.zeros(pts.shape[:-1])
+    for k, name in enumerate(cams):
+        cam = face.cameras[name]
+        f = float(np.sqrt(cam.fx * cam.fy))
+        dist = np.linalg.norm(pts - cam.center, axis=-1)
+        seen = np.isfinite(uv[k]).all(-1) & np.isfinite(dist)
+        s_mm = face.pixel_error(name) * dist / f
+        total += np.where(seen, s_mm**2, 0.0)
+        count += seen
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, np.sqrt(total / np.maximum(count, 1)), np.nan)
+
+
+def _flag_large_miss(tri, expected: np.ndarray, tolerance: float):
+    """NaN and ``large_miss_distance`` where the rays miss by more than allowed."""
+    with np.errstate(invalid="ignore"):
+        bad = (tri.status == _TRI.ok) & (tri.miss_distance > tolerance * expected)
+    if not bad.any():
+        return tri
+    status = np.where(bad, _TRI.large_miss_distance, tri.status).astype(tri.status.dtype)
+    points = np.where(bad[..., None], np.nan, tri.points)
+    return tri._replace(points=points, status=status)
+
+
+def _points_dataset(face: Face, labels, tri, times, expected=None) -> xr.Dataset:
     pts = tri.points
+    data = {
+        "x": (("time", "target"), pts[..., 0]),
+        "y": (("time", "target"), pts[..., 1]),
+        "z": (("time", "target"), pts[..., 2]),
+        "miss_distance": (("time", "target"), tri.miss_distance),
+        "status": (("time", "target"), tri.status.astype(np.int8)),
+    }
+    if expected is not None:
+        data["expected_miss"] = (("time", "target"), expected)
     ds = xr.Dataset(
-        {
-            "x": (("time", "target"), pts[..., 0]),
-            "y": (("time", "target"), pts[..., 1]),
-            "z": (("time", "target"), pts[..., 2]),
-            "miss_distance": (("time", "target"), tri.miss_distance),
-            "status": (("time", "target"), tri.status.astype(np.int8)),
-        },
+        data,
         coords={
             "time": times,
             "row": ("target", labels.get_level_values(0).to_numpy(np.int64)),
@@ -137,6 +252,101 @@ def _points_dataset(face: Face, labels, tri, times) -> xr.Dataset:
         },
     )
     return ds.expand_dims(face=[face.name])
+
+
+def _detections_as_tracks(det: xr.Dataset) -> xr.Dataset:
+    """A first-frame detection in the shape of a one-frame track (for ``match_views``)."""
+    tracked, lost = STATUS["tracking"].tracked, STATUS["tracking"].lost
+    ok = det["status"].values == STATUS["detection"].ok
+    ds = xr.Dataset(
+        {
+            "u": ("target", det["u"].values),
+            "v": ("target", det["v"].values),
+            "status": ("target", np.where(ok, tracked, lost).astype(np.int8)),
+        },
+        coords={"row": ("target", det["row"].values), "col": ("target", det["col"].values)},
+    )
+    return ds.expand_dims(time=[0])
+
+
+def check_stereo(face: Face, first: Mapping[str, xr.Dataset], *, refine: bool = False) -> dict:
+    """Refuse a face whose cameras' rays do not meet in the first frame.
+
+    The first-frame detections of the face's cameras are matched by ``(row, col)``
+    and triangulated. The run stops when fewer than half of the targets seen by two
+    cameras triangulate, or when the median ratio of the miss distance to
+    :func:`expected_miss_distance` exceeds :data:`FACE_MISS_RATIO`: a good
+    calibration gives a ratio near 0.5 (docs/reliability.md, "Stereo consistency").
+
+    Parameters
+    ----------
+    face
+        The face.
+    first
+        ``TargetGrid.detect`` results of the first frame by camera name.
+    refine
+        Reprojection-optimal triangulation, as the run uses.
+
+    Returns
+    -------
+    dict
+        ``median_miss_mm``, ``median_expected_mm``, ``median_ratio``, ``n_targets``.
+
+    Raises
+    ------
+    StereoConsistencyError
+        Naming the likely causes: cameras swapped, a wrong calibration file, a wrong
+        cell.
+    """
+    _, uv = match_views([_detections_as_tracks(first[c]) for c in face.cameras])
+    pairs = np.isfinite(uv).all(-1).sum(0) >= 2  # (1, L)
+    n_pairs = int(pairs.sum())
+    if n_pairs == 0:
+        log.warning("face %s: no target is seen by two cameras in the first frame", face.name)
+        return {"median_miss_mm": np.nan, "median_expected_mm": np.nan, "median_ratio": np.nan}
+    tri = triangulate(list(face.cameras.values()), uv, face.cell, refine=refine)
+    ok = (tri.status == _TRI.ok) & pairs
+    causes = (
+        "Likely causes: the cameras' photos are swapped (check the images folder of each "
+        "camera against its name in the calibration file), the calibration file belongs to "
+        "other cameras or an earlier set-up (check the face's calibration file), or the cell "
+        "is wrong (its radii and refractive indices, or a cell given for a test in air or "
+        "none for one in water)."
+    )
+    if ok.sum() < 0.5 * n_pairs:
+        codes, counts = np.unique(tri.status[pairs], return_counts=True)
+        why = {_TRI.meanings[c]: int(n) for c, n in zip(codes, counts, strict=True)}
+        raise StereoConsistencyError(
+            f"face {face.name!r}: only {int(ok.sum())} of the {n_pairs} targets seen by two "
+            f"cameras in the first frame triangulate (statuses {why}). {causes}"
+        )
+    expected = expected_miss_distance(face, tri.points, uv)
+    ratio = tri.miss_distance[ok] / expected[ok]
+    facts = {
+        "median_miss_mm": float(np.median(tri.miss_distance[ok])),
+        "median_expected_mm": float(np.median(expected[ok])),
+        "median_ratio": float(np.median(ratio)),
+        "n_targets": int(ok.sum()),
+    }
+    log.info(
+        "face %s: first-frame miss distance %.3g mm (median of %d), %.2g times the %.3g mm "
+        "the calibration allows",
+        face.name,
+        facts["median_miss_mm"],
+        facts["n_targets"],
+        facts["median_ratio"],
+        facts["median_expected_mm"],
+    )
+    if facts["median_ratio"] > FACE_MISS_RATIO:
+        rms = {c: round(face.pixel_error(c), 3) for c in face.cameras}
+        raise StereoConsistencyError(
+            f"face {face.name!r}: in the first frame the cameras' rays miss each other by "
+            f"{facts['median_miss_mm']:.3g} mm (median over {facts['n_targets']} targets), "
+            f"{facts['median_ratio']:.0f} times the {facts['median_expected_mm']:.2g} mm the "
+            f"calibration allows (pixel errors {rms} px; the limit is {FACE_MISS_RATIO:g} "
+            f"times). {causes}"
+        )
+    return facts
 
 
 def _merge_faces(per_face: list[xr.Dataset]) -> xr.Dataset:
@@ -151,7 +361,7 @@ def _merge_faces(per_face: list[xr.Dataset]) -> xr.Dataset:
         d = d.drop_vars(["row", "col"]).assign_coords(target=union.get_indexer(k))
         aligned.append(d.reindex(target=np.arange(len(union))))
     out = xr.concat(aligned, "face", join="outer", fill_value={"status": -1})
-    out["status"] = out["status"].where(out["status"] >= 0, STATUS["triangulation"].too_few_views)
+    out["status"] = out["status"].where(out["status"] >= 0, _TRI.too_few_views)
     out["status"] = out["status"].astype(np.int8)
     out = out.assign_coords(
         row=("target", union.get_level_values(0).to_numpy(np.int64)),
@@ -165,25 +375,70 @@ def _merge_faces(per_face: list[xr.Dataset]) -> xr.Dataset:
     return annotate(out.transpose("time", "face", "target"), status=STATUS["triangulation"])
 
 
+def _regression_strains(
+    points: xr.Dataset, *, height: float | None = None, mid_height: float | None = None
+) -> xr.Dataset:
+    """Regression axial strain over the whole height and its middle third, by face."""
+    return xr.concat(
+        [
+            regression_axial_strain(
+                points, domain=d, specimen_height=height, mid_height=mid_height
+            ).expand_dims(domain=[d])
+            for d in ("whole", "middle_third")
+        ],
+        "domain",
+        combine_attrs="drop_conflicts",
+    )
+
+
 @dataclass(frozen=True)
 class Measurement:
-    """Results of :meth:`Test.measure`.
+    """Results of :meth:`Test.measure`, and of :meth:`analyse` for the stiffness.
 
     Attributes
     ----------
     points
-        ``x``, ``y``, ``z`` (mm), ``miss_distance`` (mm), ``status`` over
-        ``(time, face, target)``; coordinates ``row``, ``col``, ``Y0``, ``theta0``.
+        ``x``, ``y``, ``z`` (mm), ``miss_distance`` (mm), ``expected_miss`` (mm, what
+        the calibration allows: :func:`expected_miss_distance`), ``status``
+        (``STATUS["triangulation"]``) over ``(time, face, target)``; coordinates
+        ``row``, ``col``, ``Y0``, ``theta0``.
     strains
         Element strains over ``(time, face, element)`` (see
         :meth:`~stereotriax.strain.StrainMesh.strains`).
     axial
-        Regression axial strain over the whole height and its middle third.
+        Regression axial strain over ``(domain, time, face)``, ``domain`` in
+        ``("whole", "middle_third")`` (:func:`~stereotriax.strain.regression_axial_strain`;
+        of the specimen height ``H0`` once :meth:`analyse` knows it).
     tracks
         Tracking results per camera name, over ``(time, target)`` (pixels).
     precision
         Scatter of the stationary frames (:func:`~stereotriax.assess.precision`), or
         None when no stationary frames were named.
+    average
+        From :meth:`analyse`, over ``time``: the face averages of the element strains
+        (``eps_a``, ``eps_r``, ``eps_theta``, ... (1)), ``eps_lat`` (1,
+        ``(eps_r + eps_theta)/2``), and ``eps_a_regression`` (1) over
+        ``(domain, time)``, the face-averaged regression axial strain.
+    global_strains
+        From :meth:`analyse` with a test log, over ``time`` (the photo times): the log
+        interpolated (``axial_load`` kN, ``ram_displacement`` mm, ``volume_change``
+        mm3, pressures kPa, ``status`` = ``STATUS["alignment"]``), the global strains
+        ``eps_a``, ``eps_v``, ``eps_r`` (1, paper Eq. 7 corrected:
+        ``eps_r = 1 - sqrt((1 - eps_v)/(1 - eps_a))``), ``area_corrected`` (mm2),
+        ``q``, ``sigma3_eff``, ``sigma1_eff``, ``p_eff`` (kPa) where the log allows.
+    stiffness
+        From :meth:`analyse`: ``E_sec`` (MPa), ``eps_a`` (1, increment from the stage
+        start) and ``status`` (``STATUS["modulus"]``) over ``(source, time)`` with
+        ``source`` in ``("local_whole", "local_middle_third", "external")`` (external:
+        the ram), ``q`` (kPa increment) over ``time`` when there is a ``q``;
+        ``nu_sec`` (1) over ``time``, the secant Poisson's ratio of the face-averaged
+        element strains against the local axial strain; ``nu``, ``nu_stderr`` (1)
+        scalars, the slope fitted to all frames in log strain.
+    degradation
+        From :meth:`analyse` with a ``q``: the secant stiffness on log-spaced strain
+        bins (:func:`~stereotriax.triaxial.degradation_curve`), ``E_sec``,
+        ``E_sec_std`` (MPa), ``eps_a`` (1), ``n_points`` over ``(source, bin)``;
+        coordinates ``bin_lower``, ``bin_upper`` (1).
     """
 
     points: xr.Dataset
@@ -191,8 +446,68 @@ class Measurement:
     axial: xr.Dataset
     tracks: dict[str, xr.Dataset] = field(default_factory=dict)
     precision: xr.Dataset | None = None
+    average: xr.Dataset | None = None
+    global_strains: xr.Dataset | None = None
+    stiffness: xr.Dataset | None = None
+    degradation: xr.Dataset | None = None
 
-    _GROUPS = ("strains", "axial", "precision")
+    _GROUPS = (
+        "strains",
+        "axial",
+        "precision",
+        "average",
+        "global_strains",
+        "stiffness",
+        "degradation",
+    )
+
+    def analyse(
+        self,
+        *,
+        test_log: xr.Dataset | None = None,
+        height: float | None = None,
+        diameter: float | None = None,
+        mid_height: float | None = None,
+        reference: int = 0,
+        bins_per_decade: int = 10,
+        max_gap: float | None = None,
+    ) -> Measurement:
+        """Go on to the stiffness: face averages, global strains, E_sec, Poisson's ratio.
+
+        Parameters
+        ----------
+        test_log
+            The loading frame's log over ``time`` on the photos' clock (same kind:
+            seconds or datetime64), as :func:`~stereotriax.triaxial.read_test_log`
+            gives; ``deviator_stress`` (kPa) may stand in for ``axial_load``.
+        height, diameter
+            The specimen's initial height ``H0`` and diameter ``D0`` (mm). ``H0`` sets
+            the regression domains (the middle third of ``H0``, centred on
+            ``mid_height``); both are needed for the global strains and the corrected
+            area.
+        mid_height
+            World ``y`` (mm) of the specimen's mid-height; default the middle of the
+            span the targets cover.
+        reference
+            Time index of the stage start.
+        bins_per_decade
+            Strain bins of the degradation curve.
+
+        Returns
+        -------
+        Measurement
+            A copy with ``axial`` recomputed over ``H0`` and ``average``,
+            ``global_strains``, ``stiffness``, ``degradation`` filled where the inputs
+            allow (see the class's attributes for their variables and units).
+        """
+        from dataclasses import replace
+
+        return replace(
+            self,
+            **_analysis(
+                self, test_log, height, diameter, mid_height, reference, bins_per_decade, max_gap
+            ),
+        )
 
     def to_netcdf(self, path) -> Path:
         """Write everything to one netCDF file (groups), atomically."""
@@ -234,6 +549,51 @@ class Measurement:
         return cls(points=load(), tracks=tracks, **parts)
 
 
+def _default_axis(faces: Sequence[Face]) -> str:
+    """``"fitted"`` when the faces surround the cell (no gap over 200 deg), else ``"cell"``."""
+    az = []
+    for f in faces:
+        c = np.mean([cam.center for cam in f.cameras.values()], axis=0)
+        az.append(np.degrees(np.arctan2(c[0], c[2])) % 360.0)
+    if len(az) < 2:
+        return "cell"
+    a = np.sort(az)
+    gaps = np.diff(np.concatenate([a, [a[0] + 360.0]]))
+    return "fitted" if gaps.max() <= 200.0 else "cell"
+
+
+def _stationary_frames(stationary, n: int) -> np.ndarray | None:
+    """Check ``stationary`` against ``n`` frames; return its frame indices (or None)."""
+    if stationary is None:
+        return None
+    if isinstance(stationary, slice):
+        idx = np.arange(n)[stationary]
+    else:
+        try:
+            raw = np.asarray(stationary)
+        except (TypeError, ValueError) as exc:
+            raise TypeError("stationary must be a slice or a sequence of frame indices") from exc
+        if raw.ndim != 1 or not (raw.size == 0 or np.issubdtype(raw.dtype, np.integer)):
+            raise TypeError(
+                f"stationary must be a slice or a sequence of integer frame indices; "
+                f"got {stationary!r}"
+            )
+        idx = raw.astype(np.int64)
+        if idx.size and (idx.min() < 0 or idx.max() >= n):
+            raise ValueError(
+                f"stationary frame indices must lie in [0, {n}) (the series has {n} "
+                f"frames); got {idx.min()}..{idx.max()}"
+            )
+        if np.unique(idx).size != idx.size:
+            raise ValueError("stationary frame indices must not repeat")
+    if idx.size < 2:
+        raise ValueError(
+            f"stationary names {idx.size} frame(s) of the {n}; the precision needs at "
+            "least 2 frames at rest (e.g. stationary=slice(0, 10))"
+        )
+    return idx
+
+
 class Test:
     """A triaxial test seen by one or more faces: the whole measurement pipeline.
 
@@ -247,10 +607,18 @@ class Test:
         How to track them (sub-pixel method, templates).
     chunk
         Frames per tracking chunk (and per checkpoint).
-    axis
-        Frame of the radial strain: ``"fitted"`` (default; immune to the specimen's
-        rigid translation), ``"cell"`` or ``"rigid"`` (see
-        :meth:`~stereotriax.strain.StrainMesh.strains`).
+    axis : {"fitted", "cell", "rigid"}, optional
+        Frame of the radial strain (see :meth:`~stereotriax.strain.StrainMesh.strains`).
+        ``"fitted"`` measures radii about the specimen axis fitted per frame, so a
+        specimen that translates shows no radial strain; ``"cell"`` about the cell axis,
+        which does not move. The fit needs targets around the circumference: with one
+        face, or faces that all look from the same half of the cell, the fitted axis
+        follows the noise of one arc and makes face-average radial strain about ten
+        times noisier (measured at 1/4 of the paper's resolution: 0.0053 % against
+        0.00056 % with ``"cell"``). Default: ``"fitted"`` when the faces' viewing
+        directions leave no gap wider than 200 degrees around the cell (e.g. two
+        opposite faces), else ``"cell"``, which is then exact unless the specimen moves
+        sideways (a rigid translation ``d`` appears as radial strain of up to ``d/R``).
     refine
         Reprojection-optimal triangulation through the cell.
     split : {"cameras", "time"}
@@ -261,6 +629,16 @@ class Test:
         so chunks of all cameras run in parallel; serial and parallel runs give
         identical results either way. ``"time"`` needs colour frames (paths or RGB
         arrays) for the coarse pass, as the first frame does.
+    miss_tolerance
+        A triangulated point whose ray miss distance exceeds this many times
+        :func:`expected_miss_distance` is NaN with status
+        ``triangulation.large_miss_distance``.
+
+    Raises
+    ------
+    ValueError
+        An unknown ``axis`` or ``split``, a ``chunk`` below 2, a ``miss_tolerance``
+        not above 1, duplicate face or camera names.
     """
 
     __test__ = False  # not a pytest test class
@@ -272,9 +650,10 @@ class Test:
         grid: TargetGrid,
         tracker: HybridTracker | None = None,
         chunk: int = 50,
-        axis: str = "fitted",
+        axis: str | None = None,
         refine: bool = False,
         split: str = "cameras",
+        miss_tolerance: float = 5.0,
     ):
         faces = tuple(faces)
         if not faces or not all(isinstance(f, Face) for f in faces):
@@ -285,22 +664,36 @@ class Test:
         cams = [c for f in faces for c in f.cameras]
         if len(set(cams)) != len(cams):
             raise ValueError(f"camera names must be unique across faces; got {cams}")
-        if int(chunk) != chunk or chunk < 2:
+        if isinstance(chunk, bool) or int(chunk) != chunk or chunk < 2:
             raise ValueError(f"chunk must be an integer >= 2 frames; got {chunk!r}")
+        if not isinstance(grid, TargetGrid):
+            raise TypeError(f"grid must be a TargetGrid; got {type(grid).__name__}")
+        if axis is None:
+            axis = _default_axis(faces)
+        elif not isinstance(axis, str):
+            raise TypeError(f"axis must be one of {list(_AXES)} or None; got {axis!r}")
+        check_choice("axis", axis, _AXES)
+        check_choice("split", split, _SPLITS)
+        tol = float(miss_tolerance)
+        if not (np.isfinite(tol) and tol > 1.0):
+            raise ValueError(
+                f"miss_tolerance must be a number above 1 (times the expected miss distance); "
+                f"got {miss_tolerance!r}"
+            )
         self.faces = faces
         self.grid = grid
         self.tracker = tracker if tracker is not None else HybridTracker(progress=False)
         self.chunk = int(chunk)
         self.axis = axis
         self.refine = bool(refine)
-        if split not in _SPLITS:
-            raise ValueError(f"split must be one of {list(_SPLITS)}; got {split!r}")
         self.split = split
+        self.miss_tolerance = tol
 
     def __repr__(self) -> str:
         return (
             f"Test(faces={[f.name for f in self.faces]}, grid={self.grid!r}, "
-            f"tracker={self.tracker!r}, chunk={self.chunk}, split={self.split!r})"
+            f"tracker={self.tracker!r}, chunk={self.chunk}, axis={self.axis!r}, "
+            f"split={self.split!r})"
         )
 
     # -- tracking one camera, in checkpointed chunks ----------------------------------
@@ -433,6 +826,7 @@ class Test:
                 "times must be strictly increasing, one per frame; duplicated or "
                 "out-of-order times (check the EXIF clocks and the file order)"
             )
+        still = _stationary_frames(stationary, n)  # checked before any tracking
         ckpt = None
         if checkpoint is not None:
             ckpt = Path(checkpoint)
@@ -444,14 +838,21 @@ class Test:
         def run(fn, *args):
             return fn(*args) if executor is None else executor.submit(fn, *args)
 
+        starts = {}
+        for face in self.faces:
+            for cam in face.cameras:
+                img0 = first[cam] if first is not None and cam in first else images[cam][0]
+                if isinstance(img0, str | Path):
+                    img0 = io.read_image(img0, grey=False)
+                starts[cam] = self.grid.detect(img0)
+            # swapped cameras or a wrong calibration stop here, before any tracking
+            check_stereo(face, starts, refine=self.refine)
+
         jobs = {}
         for face in self.faces:
             for cam in face.cameras:
                 frames = list(images[cam])
-                img0 = first[cam] if first is not None and cam in first else frames[0]
-                if isinstance(img0, str | Path):
-                    img0 = io.read_image(img0, grey=False)
-                start = self.grid.detect(img0)
+                start = starts[cam]
                 if self.split == "cameras":
                     jobs[cam] = [run(self._track_camera, cam, frames, start, times, ckpt)]
                     continue
@@ -480,30 +881,40 @@ class Test:
             c: xr.concat([j if isinstance(j, xr.Dataset) else j.result() for j in js], "time")
             for c, js in jobs.items()
         }
+        points = self._points(tracks, times)
+        mesh = StrainMesh.from_grid(points, layout=self.grid.layout)
+        strains = mesh.strains(points, axis=self.axis)
+        axial = _regression_strains(points)
+        precision = None
+        if still is not None:
+            frames_still = points.isel(time=still)
+            windows = (1, 5) if frames_still.sizes["time"] > 5 else (1,)
+            precision = assess.precision(frames_still, windows=windows)
+        return Measurement(
+            points=points, strains=strains, axial=axial, tracks=tracks, precision=precision
+        )
+
+    def _points(self, tracks: Mapping[str, xr.Dataset], times) -> xr.Dataset:
+        """Triangulate every face and flag the points whose rays miss too far."""
         per_face = []
         for face in self.faces:
             labels, uv = match_views([tracks[c] for c in face.cameras])
             tri = triangulate(list(face.cameras.values()), uv, face.cell, refine=self.refine)
-            per_face.append(_points_dataset(face, labels, tri, times))
+            expected = expected_miss_distance(face, tri.points, uv)
+            tri = _flag_large_miss(tri, expected, self.miss_tolerance)
+            n_bad = int((tri.status == _TRI.large_miss_distance).sum())
+            if n_bad:
+                log.warning(
+                    "face %s: %d point(s) flagged large_miss_distance (over %g times the "
+                    "miss distance the calibration allows)",
+                    face.name,
+                    n_bad,
+                    self.miss_tolerance,
+                )
+            per_face.append(_points_dataset(face, labels, tri, times, expected))
         points = _merge_faces(per_face)
-        mesh = StrainMesh.from_grid(points, layout=self.grid.layout)
-        strains = mesh.strains(points, axis=self.axis)
-        axial = xr.concat(
-            [
-                regression_axial_strain(points, domain=d).expand_dims(domain=[d])
-                for d in ("whole", "middle_third")
-            ],
-            "domain",
-        )
-        precision = None
-        if stationary is not None:
-            idx = np.arange(n)[stationary] if isinstance(stationary, slice) else stationary
-            still = points.isel(time=np.asarray(idx))
-            windows = (1, 5) if still.sizes["time"] > 5 else (1,)
-            precision = assess.precision(still, windows=windows)
-        return Measurement(
-            points=points, strains=strains, axial=axial, tracks=tracks, precision=precision
-        )
+        points.attrs["miss_tolerance"] = self.miss_tolerance
+        return points
 
     def _check_checkpoint(self, ckpt: Path, images, n: int) -> None:
         """Refuse to resume from a checkpoint made for other inputs or settings."""
@@ -527,3 +938,141 @@ class Test:
         else:
             with io.atomic_path(stamp) as tmp:
                 tmp.write_text(json.dumps({"digest": digest, **key}, indent=1))
+
+
+# -- the analysis after the points: face averages, global strains, stiffness ----------
+
+_SOURCES = ("local_whole", "local_middle_third", "external")
+
+
+def _face_averages(strains: xr.Dataset, axial: xr.Dataset) -> xr.Dataset:
+    avg = face_average(strains)
+    avg = avg.drop_vars([v for v in ("Y0", "theta0") if v in avg])
+    if "eps_r" in avg and "eps_theta" in avg:
+        avg["eps_lat"] = ("time", 0.5 * (avg["eps_r"].values + avg["eps_theta"].values))
+    reg = face_average(axial)["eps_a"].assign_coords(domain=axial["domain"].values)
+    avg["eps_a_regression"] = reg.transpose("domain", "time")
+    return annotate(avg)
+
+
+def _deviator(aligned: xr.Dataset, gs: xr.Dataset | None, diameter) -> np.ndarray | None:
+    if gs is not None and "q" in gs:
+        return gs["q"].values
+    if "deviator_stress" in aligned:
+        return aligned["deviator_stress"].values
+    if "axial_load" in aligned and diameter is not None:
+        log.warning(
+            "q = axial load / initial area: the log lacks ram_displacement or "
+            "volume_change, so the area is not corrected"
+        )
+        return triaxial.q(aligned["axial_load"].values, np.pi * float(diameter) ** 2 / 4.0)
+    return None
+
+
+def _global(test_log, times, height, diameter, reference, max_gap):
+    aligned = triaxial.align(test_log, times, max_gap=max_gap)
+    gs = None
+    if height is not None and diameter is not None:
+        if "ram_displacement" in aligned and "volume_change" in aligned:
+            gs = triaxial.global_strains(aligned, H0=height, D0=diameter, reference=reference)
+        else:
+            log.warning("no global strains: the test log lacks ram_displacement or volume_change")
+    q = _deviator(aligned, gs, diameter)
+    out = aligned if gs is None else xr.merge([aligned, gs], combine_attrs="override")
+    if q is not None and "q" not in out:
+        out["q"] = ("time", np.asarray(q, dtype=float))
+    if gs is not None:
+        out.attrs.update(H0=float(height), D0=float(diameter))
+    return annotate(out, status=STATUS["alignment"]), q
+
+
+def _stiffness(average: xr.Dataset, gs, q, reference: int) -> xr.Dataset:
+    reg = average["eps_a_regression"]
+    strains = {
+        "local_whole": reg.sel(domain="whole").values,
+        "local_middle_third": reg.sel(domain="middle_third").values,
+    }
+    if gs is not None and "H0" in gs.attrs:
+        strains["external"] = gs["eps_a"].values
+    time = average["time"]
+    ds = xr.Dataset(coords={"time": time})
+    if q is not None:
+        parts = [triaxial.secant_modulus(q, e, start=reference) for e in strains.values()]
+        for name in ("E_sec", "eps_a", "status"):
+            ds[name] = (("source", "time"), np.stack([p[name].values for p in parts]))
+        ds["q"] = ("time", parts[0]["q"].values)
+        ds = ds.assign_coords(source=list(strains))
+    e = strains["local_whole"]
+    if "eps_lat" in average:
+        lat = average["eps_lat"].values
+        de, dl = e - e[reference], lat - lat[reference]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ds["nu_sec"] = ("time", np.where(np.abs(de) >= 1e-6, -dl / de, np.nan))
+        use = np.isfinite(de) & np.isfinite(dl)
+        nu = nu_se = np.nan
+        if use.sum() >= 3:
+            fit = triaxial.poisson_ratio(de[use], dl[use], measure="log")
+            nu, nu_se = float(fit["nu"]), float(fit["nu_stderr"])
+        ds["nu"], ds["nu_stderr"] = nu, nu_se
+    return annotate(ds, status=STATUS["modulus"])
+
+
+def _degradation(stiffness: xr.Dataset, q, bins_per_decade: int) -> xr.Dataset | None:
+    if q is None or "E_sec" not in stiffness:
+        return None
+    curves = []
+    for src in stiffness["source"].values:
+        eps = stiffness["eps_a"].sel(source=src).values
+        try:
+            d = triaxial.degradation_curve(
+                [(eps, stiffness["q"].values)], bins_per_decade=bins_per_decade
+            )
+        except ValueError as exc:  # no loading sample above the smallest strain bin
+            log.info("no degradation curve for %s: %s", src, exc)
+            continue
+        k = np.round(np.log10(d["bin_lower"].values) * bins_per_decade).astype(np.int64)
+        d = d.drop_vars(["bin_lower", "bin_upper"]).assign_coords(bin=k)
+        curves.append(d.expand_dims(source=[str(src)]))
+    if not curves:
+        return None
+    out = xr.concat(curves, "source", join="outer", fill_value={"n_points": 0})
+    k = out["bin"].values
+    out = out.assign_coords(
+        bin_lower=("bin", 10.0 ** (k / bins_per_decade)),
+        bin_upper=("bin", 10.0 ** ((k + 1) / bins_per_decade)),
+    )
+    out.attrs["bins_per_decade"] = int(bins_per_decade)
+    return annotate(out)
+
+
+def _analysis(
+    m: Measurement, test_log, height, diameter, mid_height, reference, bpd, max_gap
+) -> dict:
+    for name, value in (("height", height), ("diameter", diameter)):
+        if value is not None and not (np.isfinite(float(value)) and float(value) > 0):
+            raise ValueError(f"{name} must be a positive length in mm; got {value!r}")
+    if isinstance(reference, bool) or not (0 <= int(reference) < m.points.sizes["time"]):
+        raise ValueError(
+            f"reference must be a time index in [0, {m.points.sizes['time']}); got {reference!r}"
+        )
+    reference = int(reference)
+    axial = m.axial
+    if height is not None:
+        axial = _regression_strains(m.points, height=height, mid_height=mid_height)
+    average = _face_averages(m.strains, axial)
+    gs = q = None
+    if test_log is not None:
+        gs, q = _global(test_log, m.points["time"], height, diameter, reference, max_gap)
+    stiffness = _stiffness(average, gs, q, reference)
+    for ds in (stiffness, average):
+        if height is not None:
+            ds.attrs["H0"] = float(height)
+        if diameter is not None:
+            ds.attrs["D0"] = float(diameter)
+    return {
+        "axial": axial,
+        "average": average,
+        "global_strains": gs,
+        "stiffness": stiffness,
+        "degradation": _degradation(stiffness, q, int(bpd)),
+    }

@@ -830,6 +830,8 @@ def regression_axial_strain(
     reference=0,
     domain: str = "whole",
     height: tuple[float, float] | None = None,
+    specimen_height: float | None = None,
+    mid_height: float | None = None,
 ) -> xr.Dataset:
     """Axial strain by linear regression of vertical displacement on initial height.
 
@@ -840,16 +842,28 @@ def regression_axial_strain(
     reference : int or xr.Dataset
         Reference state (the stage start).
     domain : {"whole", "middle_third"}
-        Targets used: all, or those whose reference height lies in the middle third of
-        ``height``.
+        Targets used: all those between the specimen ends, or those whose reference
+        height lies in the middle third between them (the paper's ``H/3``).
     height : (bottom, top), optional
-        Specimen ends in mm; default the range of the targets' reference heights.
+        Specimen ends in mm (world ``y``), when known.
+    specimen_height : float, optional
+        The specimen's initial height ``H0`` (mm), used when ``height`` is not given:
+        the ends are ``mid_height -/+ H0/2``.
+    mid_height : float, optional
+        World ``y`` (mm) of the specimen's mid-height, with ``specimen_height``;
+        default the middle of the span the targets cover (a target grid printed
+        symmetric about mid-height, as the paper's and :mod:`stereotriax.synthetic`'s).
+
+    Without ``height`` or ``specimen_height`` the ends are the lowest and highest
+    target: the middle third is then a third of the span the targets cover, not of
+    the specimen (the paper's ``H/3`` is of the specimen).
 
     Returns
     -------
     xr.Dataset over ``(time, face)``
         ``eps_a`` (1, compression positive) = minus the slope of ``dy`` against
-        ``Y0``; ``dy0`` (mm) the intercept at ``Y0 = 0``; ``n_targets``.
+        ``Y0``; ``dy0`` (mm) the intercept at ``Y0 = 0``; ``n_targets``. Attribute
+        ``height``: the (bottom, top) ends used.
 
     Notes
     -----
@@ -862,16 +876,28 @@ def regression_axial_strain(
     dyds = vertical_displacement(points, reference=reference)
     dy = dyds["dy"].values  # (T, F, N)
     y0 = dyds["Y0"].values  # (F, N)
-    if height is None:
-        if not np.isfinite(y0).any():  # no target at all: every regression is NaN
-            lo, hi = np.nan, np.nan
-        else:
-            lo, hi = np.nanmin(y0), np.nanmax(y0)
-    else:
+    if height is not None:
         lo, hi = (float(h) for h in height)
         if not hi > lo:
             raise ValueError(f"height must be (bottom, top) with top > bottom; got {height}")
-    inside = np.isfinite(y0)
+    elif not np.isfinite(y0).any():  # no target at all: every regression is NaN
+        lo, hi = np.nan, np.nan
+    elif specimen_height is not None:
+        h0 = float(specimen_height)
+        if not (np.isfinite(h0) and h0 > 0):
+            raise ValueError(
+                f"specimen_height must be a positive height H0 in mm; got {specimen_height!r}"
+            )
+        if mid_height is None:
+            mid = 0.5 * (np.nanmin(y0) + np.nanmax(y0))
+        else:
+            mid = float(mid_height)
+            if not np.isfinite(mid):
+                raise ValueError(f"mid_height must be a finite y in mm; got {mid_height!r}")
+        lo, hi = mid - 0.5 * h0, mid + 0.5 * h0
+    else:
+        lo, hi = np.nanmin(y0), np.nanmax(y0)
+    inside = np.isfinite(y0) & (y0 >= lo) & (y0 <= hi)
     if domain == "middle_third":
         third = (hi - lo) / 3.0
         inside &= (y0 >= lo + third) & (y0 <= hi - third)

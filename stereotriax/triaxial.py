@@ -307,7 +307,8 @@ def global_strains(log: xr.Dataset, *, H0: float, D0: float, reference=0) -> xr.
     ----------
     log : xr.Dataset
         Test log over ``time`` with ``ram_displacement`` (mm), ``volume_change``
-        (mm3) and, for stresses, ``axial_load`` (kN), ``cell_pressure`` and
+        (mm3) and, for stresses, ``axial_load`` (kN) or ``deviator_stress`` (kPa, used
+        as ``q`` when there is no ``axial_load``), ``cell_pressure`` and
         ``pore_pressure`` (kPa).
     H0, D0 : float
         Specimen height and diameter (mm) at the reference (the stage start).
@@ -356,6 +357,8 @@ def global_strains(log: xr.Dataset, *, H0: float, D0: float, reference=0) -> xr.
     }
     if "axial_load" in log:
         out["q"] = ("time", q(log["axial_load"].values, area))
+    elif "deviator_stress" in log:  # a log that records q itself (kPa)
+        out["q"] = ("time", log["deviator_stress"].values.astype(float))
     if "cell_pressure" in log and "pore_pressure" in log:
         s3 = log["cell_pressure"].values - log["pore_pressure"].values
         out["sigma3_eff"] = ("time", s3)

@@ -102,6 +102,12 @@ VARIABLES: Final[dict[str, Variable]] = {
     "Y0": V("initial height of the target or element centre", "mm"),
     "theta0": V("initial angle about the specimen axis", "rad", "atan2(x, z)"),
     "miss_distance": V("ray miss distance at triangulation", "mm"),
+    "expected_miss": V(
+        "ray miss distance the calibration allows",
+        "mm",
+        "max(rms_px, 0.1) * (distance to the camera) / (focal length in pixels), "
+        "RMS over the views",
+    ),
     "axis_x": V("fitted specimen axis X position", "mm"),
     "axis_z": V("fitted specimen axis Z position", "mm"),
     # strain (fraction, compression positive)
@@ -119,6 +125,9 @@ VARIABLES: Final[dict[str, Variable]] = {
         "1",
         "compression positive",
     ),
+    "eps_a_regression": V(
+        "regression axial strain", "1", "slope of dy against Y0, compression positive"
+    ),
     "dy0": V("regression intercept of vertical displacement", "mm"),
     "n_targets": V("number of targets used", "1"),
     "n_points": V("number of samples used", "1"),
@@ -133,6 +142,13 @@ VARIABLES: Final[dict[str, Variable]] = {
     "back_pressure": V("back pressure", "kPa"),
     "area_corrected": V("area-corrected cross section", "mm2"),
     "q": V("deviator stress", "kPa"),
+    "deviator_stress": V("deviator stress as logged", "kPa"),
+    "nu_sec": V(
+        "secant Poisson's ratio",
+        "1",
+        "-(eps_lat - eps_lat0)/(eps_a - eps_a0), eps_lat = (eps_r + eps_theta)/2",
+    ),
+    "eps_lat": V("lateral strain (eps_r + eps_theta)/2", "1", "compression positive"),
     "p_eff": V("mean effective stress p'", "kPa"),
     "E_sec": V("secant Young's modulus", "MPa"),
     "E_tan": V("tangent Young's modulus", "MPa"),
@@ -205,7 +221,16 @@ STATUS: Final[dict[str, StatusFlags]] = {
     # triangulate
     "triangulation": StatusFlags(
         "triangulation",
-        ("ok", "too_few_views", "parallel_rays", "not_converged", "behind_camera"),
+        (
+            "ok",
+            "too_few_views",
+            "parallel_rays",
+            "not_converged",
+            "behind_camera",
+            # rig.Test.measure: the rays miss each other by more than the calibration
+            # allows (see docs/reliability.md, "Stereo consistency")
+            "large_miss_distance",
+        ),
     ),
     # TargetGrid.detect
     "detection": StatusFlags("detection", ("ok", "unlabelled", "ambiguous")),

@@ -1,0 +1,206 @@
+"""The report of a run: a folder of PNG figures drawn from a :class:`~stereotriax.rig.Measurement`.
+
+:func:`write_report` draws what the measurement holds (figures whose data is absent are
+skipped, with a log message):
+
+* ``strain_map_<face>.png``: axial, radial and circumferential strain on the unrolled
+  surface of each face, at chosen frames (:func:`stereotriax.plot.strain_map`);
+* ``axial_strain.png``: local axial strain (regression over ``H`` and over the middle
+  third of ``H0``, face-averaged) and the external (ram) strain against time;
+* ``q_strain.png``: deviator stress against the local and the external axial strain;
+* ``stiffness.png``: secant Young's modulus against log axial strain, per frame and
+  on the degradation curve's bins;
+* ``precision.png``: the scatter of the stationary frames (1 sd per frame, mm).
+
+matplotlib is imported only here, with the non-interactive Agg backend.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["default_frames", "write_report"]
+
+log = logging.getLogger(__name__)
+
+
+def default_frames(n: int, k: int = 3) -> tuple[int, ...]:
+    """``k`` frames spread over a series of ``n`` (the last included), without repeats.
+
+    Examples
+    --------
+    >>> default_frames(10)
+    (3, 6, 9)
+    >>> default_frames(1)
+    (0,)
+    """
+    if n < 1:
+        raise ValueError(f"n must be at least 1 frame; got {n}")
+    picks = np.round(np.linspace(0, n - 1, k + 1)[1:]).astype(int) if n > 1 else [0]
+    return tuple(dict.fromkeys(int(p) for p in picks))
+
+
+def _time_axis(ds):
+    t = ds["time"].values
+    if np.issubdtype(t.dtype, np.datetime64):
+        return (t - t[0]) / np.timedelta64(1, "s"), "time since the first photo (s)"
+    return np.asarray(t, float), "time (s)"
+
+
+def write_report(
+    m,
+    folder,
+    *,
+    frames: Sequence[int] | None = None,
+    radius: float | None = None,
+    dpi: int = 110,
+) -> list[Path]:
+    """Draw the report figures of a measurement into ``folder``.
+
+    Parameters
+    ----------
+    m : stereotriax.rig.Measurement
+        Results of :meth:`~stereotriax.rig.Test.measure`, ideally after
+        :meth:`~stereotriax.rig.Measurement.analyse`.
+    folder
+        Output folder (created).
+    frames
+        Frame indices (negative counts from the end) of the strain maps; default three
+        spread over the series (:func:`default_frames`).
+    radius
+        Specimen radius (mm): strain maps are drawn against arc length; default angle.
+    dpi
+        Resolution of the PNG files.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The figures written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    n = m.points.sizes["time"]
+    if frames is None:
+        frames = default_frames(n)
+    bad = [f for f in frames if not -n <= int(f) < n]
+    if bad:
+        raise ValueError(f"frames {bad} are outside the series of {n} frames")
+    written = []
+
+    def save(fig, name):
+        path = folder / name
+        fig.savefig(path, dpi=dpi)
+        plt.close(fig)
+        written.append(path)
+
+    _strain_maps(m, frames, radius, save, plt)
+    for draw in (_axial, _q_strain, _stiffness, _precision):
+        fig = draw(m, plt)
+        if fig is not None:
+            save(fig, f"{draw.__name__.strip('_')}.png")
+    log.info("report: %d figure(s) in %s", len(written), folder)
+    return written
+
+
+def _strain_maps(m, frames, radius, save, plt) -> None:
+    from stereotriax import plot
+
+    names = ("eps_a", "eps_r", "eps_theta")
+    for face in m.strains["face"].values:
+        one = m.strains.sel(face=face)
+        fig, axes = plt.subplots(
+            len(names),
+            len(frames),
+            figsize=(4.2 * len(frames), 3.6 * len(names)),
+            layout="constrained",
+            squeeze=False,
+        )
+        for i, var in enumerate(names):
+            for j, t in enumerate(frames):
+                ax = plot.strain_map(one, var, time=int(t), ax=axes[i, j], radius=radius)
+                ax.set_title(f"{face}: {var} at frame {int(t) % one.sizes['time']}")
+        save(fig, f"strain_map_{face}.png")
+
+
+def _axial(m, plt):
+    if m.average is None:
+        log.info("report: no axial-strain figure (run Measurement.analyse first)")
+        return None
+    t, label = _time_axis(m.average)
+    fig, ax = plt.subplots(figsize=(6.5, 4.5), layout="constrained")
+    reg = m.average["eps_a_regression"]
+    for dom, text in (("whole", "local, regression over H"), ("middle_third", "local, H0/3")):
+        ax.plot(t, 100 * reg.sel(domain=dom).values, ".-", ms=3, label=text)
+    if m.global_strains is not None and "H0" in m.global_strains.attrs:
+        ax.plot(t, 100 * m.global_strains["eps_a"].values, "k--", label="external (ram)")
+    ax.set_xlabel(label)
+    ax.set_ylabel("axial strain (%)")
+    ax.legend()
+    return fig
+
+
+def _q_strain(m, plt):
+    from stereotriax import plot
+
+    st = m.stiffness
+    if st is None or "E_sec" not in st:
+        log.info("report: no q-strain figure (no deviator stress: give a [log])")
+        return None
+    fig, ax = plt.subplots(figsize=(6.5, 4.5), layout="constrained")
+    for src in st["source"].values:
+        plot.stress_strain(st["eps_a"].sel(source=src), st["q"], ax=ax, label=str(src))
+    ax.set_ylabel("deviator stress increment q - q0 (kPa)")
+    ax.legend()
+    return fig
+
+
+def _stiffness(m, plt):
+    st = m.stiffness
+    if st is None or "E_sec" not in st:
+        log.info("report: no stiffness figure (no deviator stress: give a [log])")
+        return None
+    fig, ax = plt.subplots(figsize=(6.5, 4.5), layout="constrained")
+    for k, src in enumerate(st["source"].values):
+        e = st["eps_a"].sel(source=src).values
+        E = st["E_sec"].sel(source=src).values
+        ok = np.isfinite(e) & np.isfinite(E) & (e > 0)
+        colour = f"C{k}"
+        ax.semilogx(100 * e[ok], E[ok], ".", ms=3, color=colour, alpha=0.5)
+        if m.degradation is not None and src in m.degradation["source"].values:
+            d = m.degradation.sel(source=src)
+            ax.semilogx(100 * d["eps_a"], d["E_sec"], "o-", ms=4, color=colour, label=str(src))
+    ax.set_xlabel("axial strain (%)")
+    ax.set_ylabel("secant Young's modulus E_sec (MPa)")
+    ax.legend(title="bins (lines) and frames (dots)")
+    return fig
+
+
+def _precision(m, plt):
+    if m.precision is None:
+        log.info("report: no precision figure (no stationary frames named)")
+        return None
+    p = m.precision
+    fig, ax = plt.subplots(figsize=(6.5, 4.5), layout="constrained")
+    refs = list(p["reference"].values)
+    wins = list(p["window"].values)
+    width = 0.8 / (len(refs) * len(wins))
+    k = 0
+    for ref in refs:
+        for w in wins:
+            sd = [float(p[f"mean_sd_{a}"].sel(reference=ref, window=w).mean()) for a in "xyz"]
+            ax.bar(np.arange(3) + k * width, np.array(sd) * 1e3, width, label=f"{ref}, {w}-frame")
+            k += 1
+    ax.set_xticks(np.arange(3) + 0.4 - width / 2, ["x", "y", "z"])
+    ax.set_ylabel("1 sd of displacement (um)")
+    ax.set_title(f"precision over {p.attrs.get('n_frames', '?')} stationary frames")
+    ax.legend()
+    return fig
