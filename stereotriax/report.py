@@ -103,7 +103,7 @@ def write_report(
         written.append(path)
 
     _strain_maps(m, frames, radius, save, plt)
-    for draw in (_axial, _q_strain, _stiffness, _precision):
+    for draw in (_axial_strain, _q_strain, _stiffness, _precision):
         fig = draw(m, plt)
         if fig is not None:
             save(fig, f"{draw.__name__.strip('_')}.png")
@@ -131,7 +131,7 @@ def _strain_maps(m, frames, radius, save, plt) -> None:
         save(fig, f"strain_map_{face}.png")
 
 
-def _axial(m, plt):
+def _axial_strain(m, plt):
     if m.average is None:
         log.info("report: no axial-strain figure (run Measurement.analyse first)")
         return None
