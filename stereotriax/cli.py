@@ -16,7 +16,7 @@ from pathlib import Path
 from stereotriax._version import __version__
 from stereotriax.errors import StereotriaxError
 
-__all__ = ["main"]
+__all__ = ["build_parser", "main"]
 
 
 def _print_demo(summary: dict) -> None:
@@ -76,8 +76,8 @@ def _verbose(parser) -> None:
     )
 
 
-def main(argv=None) -> int:
-    """Entry point of the ``stereotriax`` command."""
+def build_parser() -> argparse.ArgumentParser:
+    """The ``stereotriax`` argument parser (each sub-command also takes ``-v``)."""
     parser = argparse.ArgumentParser(
         prog="stereotriax",
         description="DIC-aided stereophotogrammetry of soil specimens in the triaxial cell.",
@@ -109,7 +109,12 @@ def main(argv=None) -> int:
     _verbose(export)
     export.set_defaults(func=_export)
 
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``stereotriax`` command."""
+    args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(levelname)s %(name)s: %(message)s",
