@@ -22,6 +22,7 @@ from stereotriax.errors import (
     DetectionError,
     GeometryError,
     ImageReadError,
+    StereoConsistencyError,
     StereotriaxError,
     TrackingError,
 )
@@ -56,6 +57,7 @@ __all__ = [
     "Measurement",
     "PinholeCamera",
     "RefractiveCell",
+    "StereoConsistencyError",
     "StereotriaxError",
     "StrainMesh",
     "TargetGrid",

@@ -411,7 +411,11 @@ def load_config(path) -> RunConfig:
     path = Path(path)
     cfg = io.read_config(path)
     root = path.parent
-    check_keys(cfg, _SECTIONS, "the configuration (sections)")
+    unknown = set(cfg) - _SECTIONS
+    if unknown:
+        raise ConfigurationError(
+            f"unknown section(s) {sorted(unknown)}; valid sections are {sorted(_SECTIONS)}"
+        )
     output, checkpoint, report, frames = _output(cfg, root)
     grid_opts = cfg.get("grid", {})
     check_keys(grid_opts, _init_keys(TargetGrid), "[grid]")

@@ -121,7 +121,7 @@ MISSPELT = [
     ("cell = {", "cel = {", r"faces\[0\].*'cel'.*calibration"),
     ("inner_radius = 115.0", "inner_raduis = 115.0", r"faces\[0\].cell.*inner_raduis"),
     ("clock_offset = 0.0", "clock_ofset = 0.0", r"faces\[0\].cameras\[0\].*clock_ofset"),
-    ("[specimen]", "[speciman]", r"sections.*speciman.*specimen"),
+    ("[specimen]", "[speciman]", r"unknown section.*speciman.*specimen"),
 ]
 
 

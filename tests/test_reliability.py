@@ -1076,7 +1076,7 @@ def test_cli_and_config_errors_name_the_key(lab, tmp_path, capsys):
         ),
         ({"test": "chunk = 1"}, r"\[test\]: chunk must be an integer >= 2"),
         ({"test": "stationary = 3"}, r"\[test\] stationary must be \[start, stop\]"),
-        ({"test": "chunks = 2"}, r"\[test\] has an unknown option"),
+        ({"test": "chunks = 2"}, r"\[test\] has unknown key\(s\) \[.chunks.\]; valid keys"),
     ]
     for kwargs, fragment in cases:
         with pytest.raises(ConfigurationError, match=fragment):

@@ -139,6 +139,7 @@ def test_swapped_cameras_stop_the_run(lab):
     with pytest.raises(StereoConsistencyError, match="swapped") as err:
         test.measure(_first_images(lab, swap=True))
     assert "front" in str(err.value) and "calibration file" in str(err.value)
+    assert isinstance(err.value, ValueError)  # a plain `except ValueError` still works
 
 
 def test_first_frame_miss_ratio_good_and_swapped(lab):
