@@ -613,12 +613,15 @@ class Test:
         specimen that translates shows no radial strain; ``"cell"`` about the cell axis,
         which does not move. The fit needs targets around the circumference: with one
         face, or faces that all look from the same half of the cell, the fitted axis
-        follows the noise of one arc and makes face-average radial strain about ten
-        times noisier (measured at 1/4 of the paper's resolution: 0.0053 % against
-        0.00056 % with ``"cell"``). Default: ``"fitted"`` when the faces' viewing
-        directions leave no gap wider than 200 degrees around the cell (e.g. two
-        opposite faces), else ``"cell"``, which is then exact unless the specimen moves
-        sideways (a rigid translation ``d`` appears as radial strain of up to ``d/R``).
+        follows the noise of one arc and makes face-average radial strain ten or more
+        times noisier (measured on a synthetic front face at 1/4 of the paper's
+        resolution, 0.8 % homogeneous compression: an RMS error of the face-average
+        radial strain of 0.013 % about the fitted axis against 0.0008 % about the cell
+        axis). Default: ``"fitted"`` when the faces' viewing directions (the azimuths of
+        their cameras' mean centre) leave no gap wider than 200 degrees around the cell
+        (e.g. two opposite faces), else ``"cell"``, which is then exact unless the
+        specimen moves sideways (a rigid translation ``d`` shows as radial strain of up
+        to ``d/R`` on a face looking along it).
     refine
         Reprojection-optimal triangulation through the cell.
     split : {"cameras", "time"}

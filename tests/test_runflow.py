@@ -348,3 +348,40 @@ def test_export_writes_tidy_csv_with_units(run, tmp_path):
         header = next(csv.reader(fh))
     assert "eps_a_regression_middle_third [1]" in header
     assert "global_q [kPa]" in header and "local_eps_r [1]" in header
+
+
+def test_one_face_fitted_axis_is_noisier_than_the_cell_axis(lab, run):
+    """The trade-off behind the one-face default: radial strain about the fitted axis
+    follows the noise of one arc."""
+    from stereotriax.strain import StrainMesh, face_average
+
+    pts = run["m"].points
+    mesh = StrainMesh.from_grid(pts, layout=lab["specimen"].grid)
+    err = {}
+    for axis in ("cell", "fitted"):
+        er = face_average(mesh.strains(pts, axis=axis))["eps_r"].values
+        err[axis] = float(np.sqrt(np.mean((er - (-EPS / 2)) ** 2)))
+    assert err["fitted"] > 3 * err["cell"], err
+    assert err["cell"] < 2e-5, err  # 0.002 % of radial strain
+
+
+def test_analysis_report_and_export_without_a_log(lab, run, tmp_path):
+    """Images only: face averages and Poisson's ratio, no stiffness, no global strains."""
+    from stereotriax.export import export_csv
+    from stereotriax.report import write_report
+
+    m = run["m"]
+    bare = Measurement(
+        points=m.points, strains=m.strains, axial=m.axial, precision=m.precision
+    ).analyse(height=H0)
+    assert bare.global_strains is None and bare.degradation is None
+    assert "E_sec" not in bare.stiffness and "nu_sec" in bare.stiffness
+    assert_allclose(
+        bare.average["eps_a_regression"].sel(domain="whole").values, EPS, rtol=0, atol=3e-5
+    )
+    figures = {p.name for p in write_report(bare, tmp_path / "report", frames=[-1])}
+    assert figures == {"strain_map_front.png", "axial_strain.png", "precision.png"}
+    files = {p.name for p in export_csv(bare, tmp_path / "csv")}
+    assert files == {"points.csv", "element_strains.csv", "global_strains.csv", "stiffness.csv"}
+    with pytest.raises(ValueError, match="outside the series"):
+        write_report(bare, tmp_path / "r2", frames=[99])
