@@ -52,12 +52,15 @@ def _demo(args) -> int:
 
 
 def _run(args) -> int:
-    from stereotriax.config import run_config
+    from stereotriax.config import report_folder, run_config
 
     path = run_config(
         args.config, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet
     )
     print(f"wrote {path}")
+    report = report_folder(args.config)
+    if report is not None:
+        print(f"wrote the report figures in {report}")
     return 0
 
 

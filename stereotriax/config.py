@@ -106,7 +106,15 @@ import numpy as np
 from stereotriax import io
 from stereotriax.errors import ConfigurationError
 
-__all__ = ["LOG_UNITS", "RunConfig", "check_keys", "load_config", "read_log", "run_config"]
+__all__ = [
+    "LOG_UNITS",
+    "RunConfig",
+    "check_keys",
+    "load_config",
+    "read_log",
+    "report_folder",
+    "run_config",
+]
 
 _SECTIONS = {"output", "grid", "tracker", "test", "specimen", "log", "faces"}
 _OUTPUT_KEYS = {"path", "checkpoint", "report", "report_frames"}
@@ -401,6 +409,12 @@ def _output(cfg: dict, root: Path):
     return output, checkpoint, report, frames
 
 
+def report_folder(path) -> Path | None:
+    """The report folder a configuration names (``[output] report``), or None."""
+    path = Path(path)
+    return _output(io.read_config(path), path.parent)[2]
+
+
 def load_config(path) -> RunConfig:
     """Read and check a run configuration; every error names the key at fault."""
     from stereotriax.refraction import RefractiveCell
@@ -566,6 +580,23 @@ def run_config(
         Address of a dask.distributed scheduler to track on instead.
     progress
         Progress bars.
+
+    Returns
+    -------
+    pathlib.Path
+        The results file (``[output] path``): points, element strains, regression
+        axial strain, and, after :meth:`~stereotriax.rig.Measurement.analyse` with the
+        ``[specimen]`` and ``[log]`` tables, face averages, global strains, stiffness
+        and the degradation curve (:class:`~stereotriax.rig.Measurement`). The report
+        figures go to ``[output] report`` (:func:`stereotriax.report.write_report`).
+
+    Raises
+    ------
+    ConfigurationError
+        A configuration error, naming the key.
+    StereoConsistencyError
+        A face whose cameras' rays do not meet in the first frame (cameras swapped, a
+        wrong calibration file, a wrong cell).
     """
     import copy
 
@@ -594,8 +625,7 @@ def run_config(
     spec = rc.specimen
     test_log = None
     if rc.log is not None:
-        start = next(iter(rc.series.values())).times[0]
-        test_log = read_log(rc.log, photo_start=start)
+        test_log = read_log(rc.log, photo_start=next(iter(rc.series.values())).times[0])
     m = m.analyse(
         test_log=test_log,
         max_gap=None if rc.log is None else rc.log["max_gap"],
@@ -605,6 +635,9 @@ def run_config(
     )
     if "dot_diameter" in spec:
         m.points.attrs["dot_diameter_mm"] = spec["dot_diameter"]
+    start = next(iter(rc.series.values())).times[0]
+    if not np.isnat(start):  # time 0 of the results on the photos' own clock
+        m.points.attrs["photo_start"] = str(start)
     out = m.to_netcdf(rc.output)
     if rc.report is not None:
         from stereotriax.report import write_report
