@@ -19,6 +19,7 @@ from stereotriax.vocabulary import STATUS
 synthetic = pytest.importorskip("stereotriax.synthetic")
 render = pytest.importorskip("stereotriax.synthetic.render")
 rigmod = pytest.importorskip("stereotriax.synthetic.rig")
+CameraNoise = pytest.importorskip("stereotriax.synthetic.noise").CameraNoise
 
 SCALE = 0.25
 H0, D0 = 150.0, 75.0
@@ -38,7 +39,13 @@ def lab(tmp_path_factory):
         eps_a=ea, eps_r=synthetic.TimeSeries(TIMES, -EPS / 2)
     )
     series = render.render_series(
-        rig, specimen, deformation, TIMES, rng=np.random.default_rng(7), out_dir=out / "photos"
+        rig,
+        specimen,
+        deformation,
+        TIMES,
+        rng=np.random.default_rng(7),
+        noise=CameraNoise(),  # read and shot noise: the stationary frames scatter
+        out_dir=out / "photos",
     )
     return {"rig": rig, "specimen": specimen, "series": series, "out": out}
 
