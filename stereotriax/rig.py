@@ -432,7 +432,8 @@ class Measurement:
         ``source`` in ``("local_whole", "local_middle_third", "external")`` (external:
         the ram), ``q`` (kPa increment) over ``time`` when there is a ``q``;
         ``nu_sec`` (1) over ``time``, the secant Poisson's ratio of the face-averaged
-        element strains against the local axial strain; ``nu``, ``nu_stderr`` (1)
+        element strains against the local axial strain (NaN below 0.01 % axial
+        strain, where it is the ratio of two noises); ``nu``, ``nu_stderr`` (1)
         scalars, the slope fitted to all frames in log strain.
     degradation
         From :meth:`analyse` with a ``q``: the secant stiffness on log-spaced strain
@@ -616,7 +617,7 @@ class Test:
         follows the noise of one arc and makes face-average radial strain ten or more
         times noisier (measured on a synthetic front face at 1/4 of the paper's
         resolution, 0.8 % homogeneous compression: an RMS error of the face-average
-        radial strain of 0.013 % about the fitted axis against 0.0008 % about the cell
+        radial strain of 0.014 % about the fitted axis against 0.0005 % about the cell
         axis). Default: ``"fitted"`` when the faces' viewing directions (the azimuths of
         their cameras' mean centre) leave no gap wider than 200 degrees around the cell
         (e.g. two opposite faces), else ``"cell"``, which is then exact unless the
@@ -946,6 +947,10 @@ class Test:
 # -- the analysis after the points: face averages, global strains, stiffness ----------
 
 _SOURCES = ("local_whole", "local_middle_third", "external")
+#: Axial strain increments below this (0.01 %) give no secant Poisson's ratio (NaN):
+#: near the strain resolution (about 1e-5 at 1/4 of the paper's resolution) the ratio
+#: of two strains is noise.
+_NU_MIN_STRAIN = 1e-4
 
 
 def _face_averages(strains: xr.Dataset, axial: xr.Dataset) -> xr.Dataset:
@@ -1010,7 +1015,7 @@ def _stiffness(average: xr.Dataset, gs, q, reference: int) -> xr.Dataset:
         lat = average["eps_lat"].values
         de, dl = e - e[reference], lat - lat[reference]
         with np.errstate(invalid="ignore", divide="ignore"):
-            ds["nu_sec"] = ("time", np.where(np.abs(de) >= 1e-6, -dl / de, np.nan))
+            ds["nu_sec"] = ("time", np.where(np.abs(de) >= _NU_MIN_STRAIN, -dl / de, np.nan))
         use = np.isfinite(de) & np.isfinite(dl)
         nu = nu_se = np.nan
         if use.sum() >= 3:

@@ -283,7 +283,9 @@ def test_run_recovers_the_stiffness(run):
     assert_allclose(ext, truth, rtol=2e-3)
     loc = st["E_sec"].sel(source="local_whole").values[big]
     assert_allclose(loc, truth, rtol=0.02)
-    assert_allclose(st["nu_sec"].values[-1], 0.5, atol=0.03)
+    assert np.isnan(st["nu_sec"].values[EPS < 1e-4]).all()  # a ratio of two noises
+    assert_allclose(st["nu_sec"].values[EPS >= 1e-3], 0.5, atol=0.02)
+    assert_allclose(float(st["nu"]), 0.5, atol=0.01)
     assert float(m.global_strains["p_eff"][0]) == pytest.approx(250.0)
     deg = m.degradation
     assert set(deg["source"].values) == {"local_whole", "local_middle_third", "external"}
