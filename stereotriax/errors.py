@@ -13,10 +13,14 @@ from __future__ import annotations
 
 __all__ = [
     "CalibrationError",
+    "CheckpointError",
     "ConfigurationError",
+    "CorruptImageError",
     "DetectionError",
     "GeometryError",
     "ImageReadError",
+    "ResultsReadError",
+    "SeriesError",
     "StereotriaxError",
     "TrackingError",
 ]
@@ -48,3 +52,24 @@ class ConfigurationError(StereotriaxError, ValueError):
 
 class ImageReadError(StereotriaxError, OSError):
     """An image file is missing, truncated or cannot be decoded."""
+
+
+class CorruptImageError(ImageReadError):
+    """An image file was read but its content is empty, truncated or cannot be decoded.
+
+    Unlike a plain :class:`ImageReadError` (the file could not be read at all: a
+    transient fault such as a disk that went away, which stops the run), a corrupt
+    photo in the middle of a series is flagged ``unreadable`` and the series goes on.
+    """
+
+
+class ResultsReadError(StereotriaxError, OSError):
+    """A results or checkpoint file is corrupt or was not written by stereotriax."""
+
+
+class SeriesError(StereotriaxError, ValueError):
+    """A photo series cannot be measured as it is (order, times, its first frame)."""
+
+
+class CheckpointError(StereotriaxError, ValueError):
+    """A checkpoint folder holds the work of another run (other inputs or settings)."""

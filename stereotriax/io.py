@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import re
 import tempfile
@@ -19,12 +20,22 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from stereotriax.errors import ConfigurationError, ImageReadError
+from stereotriax.errors import (
+    ConfigurationError,
+    CorruptImageError,
+    ImageReadError,
+    ResultsReadError,
+    SeriesError,
+)
 
 __all__ = [
     "IMAGE_SUFFIXES",
+    "FrameFlag",
     "ImageSeries",
+    "align_series",
     "atomic_path",
+    "check_series",
+    "exif_camera",
     "exif_time",
     "list_images",
     "load_calibration_info",
@@ -43,6 +54,11 @@ IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
 _EXIF_IFD = 0x8769
 _DATETIME_ORIGINAL = 36867
 _SUBSEC_ORIGINAL = 37521
+_MAKE = 0x010F
+_MODEL = 0x0110
+_BODY_SERIAL = 0xA431
+
+log = logging.getLogger(__name__)
 
 
 # --- paths and atomic writes ---------------------------------------------------------
@@ -124,8 +140,10 @@ def read_image(path: str | os.PathLike, *, grey: bool = True) -> np.ndarray:
     Raises
     ------
     ImageReadError
-        If the file is missing, empty, truncated (a JPEG without its end marker) or
-        cannot be decoded.
+        If the file is missing or cannot be read (an I/O fault).
+    CorruptImageError
+        (an :class:`~stereotriax.errors.ImageReadError`) if the file was read but is
+        empty, truncated (a JPEG without its end marker) or cannot be decoded.
     """
     import cv2
 
@@ -135,15 +153,15 @@ def read_image(path: str | os.PathLike, *, grey: bool = True) -> np.ndarray:
     except OSError as exc:
         raise ImageReadError(f"cannot read image {str(path)!r}: {exc}") from exc
     if not data:
-        raise ImageReadError(f"image {str(path)!r} is empty (0 bytes)")
+        raise CorruptImageError(f"image {str(path)!r} is empty (0 bytes)")
     if path.suffix.lower() in (".jpg", ".jpeg") and not data.rstrip(b"\0").endswith(b"\xff\xd9"):
-        raise ImageReadError(
+        raise CorruptImageError(
             f"JPEG {str(path)!r} is truncated (no end-of-image marker); re-copy the file"
         )
     flag = cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_COLOR
     img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
     if img is None:
-        raise ImageReadError(f"cannot decode image {str(path)!r}: not an image or corrupt")
+        raise CorruptImageError(f"cannot decode image {str(path)!r}: not an image or corrupt")
     if img.dtype != np.uint8:
         img = cv2.convertScaleAbs(img, alpha=255.0 / np.iinfo(img.dtype).max)
     if not grey:
@@ -157,11 +175,14 @@ def write_jpeg(
     *,
     quality: int = 95,
     time: np.datetime64 | None = None,
+    camera: str | None = None,
 ) -> Path:
     """Write ``image`` (uint8 grey or RGB) as a JPEG, with EXIF time if given.
 
     ``time`` becomes EXIF DateTimeOriginal (to the second) plus SubsecTimeOriginal
-    (milliseconds), the tags cameras write and :func:`exif_time` reads.
+    (milliseconds), the tags cameras write and :func:`exif_time` reads. ``camera``
+    becomes the EXIF body serial number (with Make ``"stereotriax"``), which
+    :func:`exif_camera` reads back.
     """
     from PIL import Image
 
@@ -182,6 +203,9 @@ def write_jpeg(
         exif_ifd = exif.get_ifd(_EXIF_IFD)
         exif_ifd[_DATETIME_ORIGINAL] = stamp
         exif_ifd[_SUBSEC_ORIGINAL] = f"{ms:03d}"
+    if camera is not None:
+        exif[_MAKE] = "stereotriax"
+        exif.get_ifd(_EXIF_IFD)[_BODY_SERIAL] = str(camera)
     path = Path(path)
     with atomic_path(path) as tmp:
         pil.save(tmp, format="JPEG", quality=int(quality), exif=exif.tobytes())
@@ -211,18 +235,75 @@ def exif_time(path: str | os.PathLike) -> np.datetime64 | None:
     return t
 
 
+def exif_camera(path: str | os.PathLike) -> str | None:
+    """The camera that took a photo, from EXIF: ``"Make|Model|BodySerialNumber"``.
+
+    None when the photo carries none of these tags. Two photos with different values
+    come from different cameras (or different camera models).
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            exif = im.getexif()
+    except (OSError, UnidentifiedImageError) as exc:
+        raise ImageReadError(f"cannot read EXIF of {str(path)!r}: {exc}") from exc
+    parts = [exif.get(_MAKE), exif.get(_MODEL), exif.get_ifd(_EXIF_IFD).get(_BODY_SERIAL)]
+    parts = ["" if p is None else str(p).strip().rstrip("\0") for p in parts]
+    return "|".join(parts) if any(parts) else None
+
+
 @dataclass(frozen=True, kw_only=True)
-class ImageSeries:
+class FrameFlag:
+    """A frame that is not tracked, and why: what a checked series gives for a bad photo.
+
+    The tracker gives every target of such a frame NaN and status ``lost``, sets the
+    frame's ``frame_status`` to ``status``, and goes on with the next frame.
+
+    Attributes
+    ----------
+    status : str
+        A meaning of ``STATUS["frame"]``: ``"unreadable"``, ``"wrong_size"``,
+        ``"wrong_camera"`` or ``"missing"``.
+    reason : str
+        What was found, naming the file.
+    """
+
+    status: str
+    reason: str
+
+    def __post_init__(self):
+        from stereotriax.vocabulary import STATUS
+
+        if self.status not in STATUS["frame"].meanings or self.status == "ok":
+            raise ValueError(
+                f"status must be a frame flag of {list(STATUS['frame'].meanings[1:])}; "
+                f"got {self.status!r}"
+            )
+
+
+@dataclass(frozen=True, kw_only=True, repr=False)
+class ImageSeries(Sequence):
     """An ordered series of image files from one camera, decoded lazily.
+
+    Indexing decodes one frame (greyscale uint8); slicing gives a sub-series without
+    decoding anything, so a long series streams through the tracker one frame at a
+    time and is never held in memory.
 
     Parameters
     ----------
     paths
-        Image files in time order.
+        Image files in time order; None where the camera has no photo of a frame
+        (see :func:`align_series`).
     camera
         Name of the camera that took them.
     clock_offset
         Seconds to add to this camera's EXIF clock to bring it onto the common clock.
+    flags
+        Optional per-frame flag (a ``STATUS["frame"]`` meaning, or None for a good
+        frame), as :func:`check_series` finds them. A flagged frame, a None path, and,
+        once ``flags`` is given, a photo that turns out corrupt when it is decoded, are
+        returned as :class:`FrameFlag` instead of an image.
 
     Examples
     --------
@@ -230,16 +311,28 @@ class ImageSeries:
     >>> frame = series[0]  # decoded now, greyscale uint8  # doctest: +SKIP
     """
 
-    paths: tuple[Path, ...]
+    paths: tuple[Path | None, ...]
     camera: str = "camera"
     clock_offset: float = 0.0
+    flags: tuple[str | None, ...] | None = None
 
     def __post_init__(self):
-        object.__setattr__(self, "paths", tuple(Path(p) for p in self.paths))
-        if not self.paths:
+        paths = tuple(None if p is None else Path(p) for p in self.paths)
+        object.__setattr__(self, "paths", paths)
+        if not paths:
             raise ValueError("paths is empty: an image series needs at least one image")
         if not np.isfinite(self.clock_offset):
             raise ValueError(f"clock_offset must be finite seconds; got {self.clock_offset}")
+        if self.flags is not None:
+            flags = tuple(None if f in (None, "ok") else str(f) for f in self.flags)
+            if len(flags) != len(paths):
+                raise ValueError(
+                    f"flags must have one entry per path ({len(paths)}); got {len(flags)}"
+                )
+            object.__setattr__(self, "flags", flags)
+
+    def __repr__(self) -> str:
+        return f"ImageSeries({len(self)} frames, camera={self.camera!r})"
 
     @classmethod
     def from_folder(cls, folder, *, camera: str | None = None, clock_offset: float = 0.0):
@@ -251,8 +344,28 @@ class ImageSeries:
     def __len__(self) -> int:
         return len(self.paths)
 
-    def __getitem__(self, index: int) -> np.ndarray:
-        return read_image(self.paths[index], grey=True)
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            flags = None if self.flags is None else self.flags[index]
+            return ImageSeries(
+                paths=self.paths[index],
+                camera=self.camera,
+                clock_offset=self.clock_offset,
+                flags=flags,
+            )
+        index = range(len(self))[index]  # IndexError, negative indices
+        path = self.paths[index]
+        if path is None:
+            return FrameFlag(status="missing", reason=f"camera {self.camera!r} has no photo")
+        if self.flags is not None and self.flags[index] is not None:
+            return FrameFlag(status=self.flags[index], reason=f"{str(path)!r} was flagged")
+        if self.flags is None:
+            return read_image(path, grey=True)
+        try:
+            return read_image(path, grey=True)
+        except CorruptImageError as exc:
+            log.warning("camera %s: %s; frame flagged unreadable", self.camera, exc)
+            return FrameFlag(status="unreadable", reason=str(exc))
 
     def __iter__(self) -> Iterator[np.ndarray]:
         for i in range(len(self)):
@@ -262,23 +375,17 @@ class ImageSeries:
     def times(self) -> np.ndarray:
         """Frame times on the common clock: datetime64[ns] from EXIF, else NaT.
 
-        Raises ``ValueError`` if the EXIF times are not strictly increasing (duplicated
-        or out of order files), naming the first offending pair.
+        Raises :class:`~stereotriax.errors.SeriesError` (a ``ValueError``) if the EXIF
+        times are not strictly increasing (duplicated or out of order files), naming
+        the first offending pair.
         """
-        raw = np.array([exif_time(p) or np.datetime64("NaT") for p in self.paths], "M8[ns]")
+        raw = np.array(
+            [np.datetime64("NaT") if p is None else exif_time(p) or np.datetime64("NaT")
+             for p in self.paths],
+            "M8[ns]",
+        )  # fmt: skip
         times = raw + np.timedelta64(round(self.clock_offset * 1e9), "ns")
-        ok = ~np.isnat(times)
-        if ok.sum() > 1:
-            t = times[ok]
-            bad = np.flatnonzero(np.diff(t) <= np.timedelta64(0, "ns"))
-            if bad.size:
-                names = [p.name for p in np.asarray(self.paths, dtype=object)[ok]]
-                i = bad[0]
-                raise ValueError(
-                    f"EXIF times of camera {self.camera!r} are not increasing: "
-                    f"{names[i]} ({t[i]}) then {names[i + 1]} ({t[i + 1]}); "
-                    "remove duplicates or sort the files"
-                )
+        _check_increasing(times, self.paths, self.camera)
         return times
 
     def to_dask(self):
@@ -292,6 +399,239 @@ class ImageSeries:
             for p in self.paths
         ]
         return da.stack(lazy)
+
+
+def _check_increasing(times, paths, camera) -> None:
+    ok = ~np.isnat(times)
+    if ok.sum() > 1:
+        t = times[ok]
+        bad = np.flatnonzero(np.diff(t) <= np.timedelta64(0, "ns"))
+        if bad.size:
+            names = [p.name for p in np.asarray(paths, dtype=object)[ok]]
+            i = bad[0]
+            what = "duplicated" if t[i] == t[i + 1] else "out of order"
+            raise SeriesError(
+                f"EXIF times of camera {camera!r} are not increasing ({what}): "
+                f"{names[i]} ({t[i]}) then {names[i + 1]} ({t[i + 1]}); "
+                "remove duplicates or sort the files"
+            )
+
+
+def _header(path: Path):
+    """``(size (w, h), camera id, EXIF time)`` from the header, or why it is bad.
+
+    A string is the reason to flag the photo unreadable; None means the file cannot
+    be read at all (an I/O fault).
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        st = path.stat()
+    except OSError:
+        return None  # not readable now: the run stops at it unless it comes back
+    if st.st_size == 0:
+        return f"{str(path)!r} is empty (0 bytes)"
+    try:
+        if path.suffix.lower() in (".jpg", ".jpeg"):
+            with open(path, "rb") as fh:  # the end marker, as read_image checks it
+                fh.seek(max(0, st.st_size - 4096))
+                if not fh.read().rstrip(b"\0").endswith(b"\xff\xd9"):
+                    return f"JPEG {str(path)!r} is truncated (no end-of-image marker)"
+        with Image.open(path) as im:
+            size = im.size
+            exif = im.getexif()
+    except (UnidentifiedImageError, SyntaxError, ValueError) as exc:
+        return f"{str(path)!r} is not an image or is corrupt ({exc})"
+    except OSError:
+        return None  # an I/O fault, not the photo's content
+    ifd = exif.get_ifd(_EXIF_IFD)
+    parts = [exif.get(_MAKE), exif.get(_MODEL), ifd.get(_BODY_SERIAL)]
+    parts = ["" if p is None else str(p).strip().rstrip("\0") for p in parts]
+    ident = "|".join(parts) if any(parts) else None
+    t = np.datetime64("NaT")
+    stamp = ifd.get(_DATETIME_ORIGINAL)
+    if stamp:
+        date, _, clock = str(stamp).strip().partition(" ")
+        try:
+            t = np.datetime64(f"{date.replace(':', '-')}T{clock}", "ns")
+        except ValueError:
+            t = np.datetime64("NaT")
+        sub = str(ifd.get(_SUBSEC_ORIGINAL, "")).strip()
+        if sub.isdigit() and not np.isnat(t):
+            t = t + np.timedelta64(round(float(f"0.{sub}") * 1e9), "ns")
+    return size, ident, t
+
+
+def check_series(series, *, camera: str | None = None) -> ImageSeries:
+    """Check a camera's photo series before any tracking, from the file headers only.
+
+    Reads each file's size, header, EXIF camera and EXIF time, never the pixels, so
+    it costs a small fraction of the tracking. Every photo gets a flag
+    (``STATUS["frame"]``) that the tracker then honours: the photo's targets are
+    lost and the series goes on.
+
+    ========================================  ====================================
+    Photo                                     Flag
+    ========================================  ====================================
+    empty, truncated JPEG, not an image       ``unreadable``
+    another size than frame 0                 ``wrong_size``
+    another EXIF camera than frame 0          ``wrong_camera``
+    None in ``series`` (no photo)             ``missing``
+    (corrupt pixels found when decoded)       ``unreadable``, at tracking time
+    ========================================  ====================================
+
+    Parameters
+    ----------
+    series
+        An :class:`ImageSeries` or a sequence of image paths (None for a missing photo).
+    camera
+        Name for messages (default the series' camera).
+
+    Returns
+    -------
+    ImageSeries
+        The same photos with their ``flags``.
+
+    Raises
+    ------
+    SeriesError
+        If frame 0 is flagged (it is the reference every other frame is measured
+        from), or if the EXIF times are duplicated or out of order (the order of the
+        photos is then unknown: sort them or remove the duplicates).
+    ImageReadError
+        If frame 0 cannot be read at all (it does not exist, no permission). Any
+        other such file is left unflagged: reading it stops the run there, with the
+        finished chunks kept (an I/O fault may pass; a corrupt photo does not).
+    """
+    if not isinstance(series, ImageSeries):
+        series = ImageSeries(paths=list(series), camera=camera or "camera")
+    name = camera or series.camera
+    flags, times, size0, ident0 = [], [], None, None
+    for i, path in enumerate(series.paths):
+        if path is None:
+            flags.append("missing")
+            times.append(np.datetime64("NaT"))
+            continue
+        head = _header(path)
+        if head is None:
+            log.warning(
+                "camera %s, frame %d: %s cannot be read now; the run will stop there "
+                "(finished chunks are kept) unless it can be read by then",
+                name, i, path,
+            )  # fmt: skip
+            flags.append(None)
+            times.append(np.datetime64("NaT"))
+            if i == 0:
+                raise ImageReadError(f"camera {name!r}: cannot read frame 0, {str(path)!r}")
+            continue
+        if isinstance(head, str):
+            log.warning("camera %s, frame %d: %s; flagged unreadable", name, i, head)
+            flags.append("unreadable")
+            times.append(np.datetime64("NaT"))
+            if i == 0:
+                raise SeriesError(
+                    f"camera {name!r}: frame 0, the reference, is unreadable: {head}; "
+                    "replace it or start the series at the next good photo"
+                )
+            continue
+        size, ident, t = head
+        times.append(t)
+        if i == 0:
+            size0, ident0 = size, ident
+            flags.append(None)
+        elif size != size0:
+            log.warning(
+                "camera %s, frame %d: %s is %dx%d px, frame 0 is %dx%d; flagged wrong_size",
+                name, i, path.name, *size, *size0,
+            )  # fmt: skip
+            flags.append("wrong_size")
+        elif ident is not None and ident0 is not None and ident != ident0:
+            log.warning(
+                "camera %s, frame %d: %s was taken by camera %r, frame 0 by %r; "
+                "flagged wrong_camera",
+                name, i, path.name, ident, ident0,
+            )  # fmt: skip
+            flags.append("wrong_camera")
+        else:
+            flags.append(None)
+    times = np.array(times, "M8[ns]")
+    _check_increasing(times, series.paths, name)
+    return ImageSeries(
+        paths=series.paths, camera=name, clock_offset=series.clock_offset, flags=flags
+    )
+
+
+def align_series(
+    series: Mapping[str, ImageSeries], *, tolerance: float | None = None
+) -> tuple[dict, np.ndarray]:
+    """Put the photos of several cameras on common frames by their EXIF times.
+
+    A photo missing from one camera only (a missed trigger, a deleted file) would
+    shift every later frame of that camera by one; matched by time instead, that
+    camera gets None there (flagged ``missing`` when tracked) and every other frame
+    stays right.
+
+    Parameters
+    ----------
+    series
+        ``{camera: ImageSeries}``, each with EXIF times and clock offsets.
+    tolerance
+        Largest time difference, s, between photos of one frame; default half the
+        median frame interval.
+
+    Returns
+    -------
+    aligned : dict
+        ``{camera: ImageSeries}`` of equal length, None where a camera has no photo.
+    times : ndarray of datetime64[ns]
+        Time of each frame (the earliest photo of it).
+
+    Raises
+    ------
+    SeriesError
+        If a camera's photos carry no EXIF time (they cannot be matched), or its times
+        are duplicated or out of order.
+    """
+    names = list(series)
+    stamps = {}
+    for c in names:
+        t = series[c].times
+        if np.isnat(t).any():
+            raise SeriesError(
+                f"camera {c!r}: {int(np.isnat(t).sum())} photo(s) carry no EXIF time; "
+                "photos can only be matched across cameras by time"
+            )
+        stamps[c] = t
+    allt = np.sort(np.concatenate(list(stamps.values())))
+    if tolerance is None:
+        steps = np.concatenate([np.diff(t) for t in stamps.values()]) / np.timedelta64(1, "s")
+        tolerance = 0.5 * float(np.median(steps)) if steps.size else 0.0
+    tol = np.timedelta64(round(tolerance * 1e9), "ns")
+    # frames: clusters of photo times closer than the tolerance
+    starts = [allt[0]]
+    for t in allt[1:]:
+        if t - starts[-1] > tol:
+            starts.append(t)
+    frames = np.array(starts, "M8[ns]")
+    aligned = {}
+    for c in names:
+        t = stamps[c]
+        k = np.searchsorted(frames, t, side="right") - 1
+        if np.unique(k).size != k.size:
+            raise SeriesError(
+                f"camera {c!r} has two photos within {tolerance:g} s of one frame; "
+                "pass a smaller tolerance or remove the extra shot"
+            )
+        paths = [None] * frames.size
+        for j, p in zip(k, series[c].paths, strict=True):
+            paths[j] = p
+        gaps = [j for j, p in enumerate(paths) if p is None]
+        if gaps:
+            log.warning("camera %s has no photo at frame(s) %s", c, gaps[:10])
+        aligned[c] = ImageSeries(
+            paths=paths, camera=series[c].camera, clock_offset=series[c].clock_offset
+        )
+    return aligned, frames
 
 
 # --- calibrations -------------------------------------------------------------------
@@ -410,7 +750,7 @@ def open_results(path: str | os.PathLike, *, format: str | None = None) -> xr.Da
         with xr.open_zarr(path, consolidated=True) as ds:
             return ds.load()
     except (OSError, ValueError, KeyError) as exc:
-        raise ImageReadError(
+        raise ResultsReadError(
             f"cannot read results file {str(path)!r} as {fmt}: {exc}; it is corrupt or "
             "not written by write_results (delete it and write it again)"
         ) from exc

@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,8 +30,15 @@ import pandas as pd
 import xarray as xr
 
 from stereotriax import assess, io
+from stereotriax._version import __version__
 from stereotriax.camera import PinholeCamera
-from stereotriax.errors import ImageReadError
+from stereotriax.errors import (
+    CheckpointError,
+    CorruptImageError,
+    DetectionError,
+    ImageReadError,
+    TrackingError,
+)
 from stereotriax.strain import StrainMesh, regression_axial_strain
 from stereotriax.targets import TargetGrid
 from stereotriax.tracking import HybridTracker
@@ -362,20 +370,65 @@ class Test:
                 [session.first(times[0]), session.advance(frames[1:hi], times[1:hi])], "time"
             )
         else:
-            img = frames[lo]
-            img = io.read_image(img, grey=False) if isinstance(img, str | Path) else img
-            det = self.grid.detect(img)  # the coarse pass: labelled positions at lo
-            key = pd.MultiIndex.from_arrays([det["row"].values, det["col"].values])
-            want = pd.MultiIndex.from_arrays([start["row"].values, start["col"].values])
-            at = key.get_indexer(want)
-            found = at >= 0
-            u = np.where(found, det["u"].values[np.maximum(at, 0)], np.nan)
-            v = np.where(found, det["v"].values[np.maximum(at, 0)], np.nan)
-            session = session0.reseeded(u, v, lo)
+            session = self._coarse_pass(name, session0, frames, start, lo, hi)
             part = session.advance(frames[lo:hi], times[lo:hi])
         if ckpt_file is not None:
             io.write_results(part, ckpt_file)
         return part
+
+    def _coarse_pass(self, name, session0, frames, start, lo, hi):
+        """The session of chunk ``lo:hi`` seeded by a labelled detection.
+
+        The first frame of the chunk that can be detected is used (a flagged or
+        washed-out photo is passed over); the frames before it are then skipped by the
+        tracker as the flags say, and the seeds stand for the first tracked one.
+        """
+        want = pd.MultiIndex.from_arrays([start["row"].values, start["col"].values])
+        flags = getattr(frames, "flags", None)
+        errors = []
+        for j in range(lo, hi):
+            if flags is not None and flags[j] is not None:
+                continue
+            item = frames.paths[j] if isinstance(frames, io.ImageSeries) else frames[j]
+            try:
+                img = io.read_image(item, grey=False) if isinstance(item, str | Path) else item
+                if img is None or not isinstance(img, np.ndarray):
+                    continue
+                det = self.grid.detect(img)  # the coarse pass: labelled positions at j
+                key = pd.MultiIndex.from_arrays([det["row"].values, det["col"].values])
+                at = key.get_indexer(want)
+                found = at >= 0
+                u = np.where(found, det["u"].values[np.maximum(at, 0)], np.nan)
+                v = np.where(found, det["v"].values[np.maximum(at, 0)], np.nan)
+                return session0.reseeded(u, v, lo)
+            except (CorruptImageError, DetectionError, TrackingError) as exc:
+                log.warning("camera %s, frame %d: no coarse pass (%s)", name, j, exc)
+                errors.append(f"frame {j}: {exc}")
+        raise TrackingError(
+            f"camera {name!r}: no frame of the chunk {lo}..{hi - 1} could seed it "
+            f"({'; '.join(errors) or 'every frame is flagged'}); use split='cameras'"
+        )
+
+    def _frames(self, cam, frames):
+        """A camera's frames as the tracker streams them.
+
+        Paths (or an :class:`~stereotriax.io.ImageSeries`) are checked from their file
+        headers before anything is tracked (:func:`~stereotriax.io.check_series`) and
+        come back as a flagged ImageSeries that decodes one frame at a time; arrays are
+        used as they are.
+        """
+        if isinstance(frames, io.ImageSeries) or (
+            isinstance(frames, Sequence)
+            and not isinstance(frames, str)
+            and len(frames)
+            and all(f is None or isinstance(f, str | Path) for f in frames)
+        ):
+            checked = io.check_series(frames, camera=cam)
+            bad = {f: checked.flags.count(f) for f in set(checked.flags) - {None}}
+            if bad:
+                log.warning("camera %s: flagged photos %s (not tracked)", cam, bad)
+            return checked
+        return frames
 
     def measure(
         self,
@@ -385,6 +438,7 @@ class Test:
         first: Mapping[str, np.ndarray] | None = None,
         stationary=None,
         checkpoint=None,
+        restart: bool = False,
         executor=None,
     ) -> Measurement:
         """Detect, track, triangulate and compute strains for every face.
@@ -404,7 +458,15 @@ class Test:
             Frame indices (a slice or sequence) during which the specimen does not
             move: their scatter is reported as the measured precision.
         checkpoint
-            Folder for per-chunk checkpoints; an interrupted run resumes from it.
+            Folder for per-chunk checkpoints; an interrupted run resumes from it. The
+            folder remembers what its chunks were made from (every photo's name, size
+            and modification time plus a content hash of the first and last photo of
+            each chunk, or the arrays' bytes; the times, ``first``, the cameras, cells,
+            grid, tracker, chunk and split settings, the library version); a run on
+            anything else is refused with a
+            :class:`~stereotriax.errors.CheckpointError` naming what changed.
+        restart
+            Clear the checkpoint folder's chunks first and measure afresh.
         executor
             Anything with ``submit(fn, *args)`` returning futures with ``result()``:
             a :class:`concurrent.futures.ProcessPoolExecutor` or a
@@ -414,11 +476,20 @@ class Test:
         Returns
         -------
         Measurement
+
+        Notes
+        -----
+        Bad photos are found before any tracking (``docs/reliability.md``): a photo that
+        is empty, truncated or not an image, of another size or from another camera
+        than frame 0, or missing (None) gets a ``frame_status`` flag in that camera's
+        ``tracks`` and its targets are NaN there; duplicated or out-of-order EXIF
+        times and a bad frame 0 raise :class:`~stereotriax.errors.SeriesError`.
         """
         names = [c for f in self.faces for c in f.cameras]
         missing = [c for c in names if c not in images]
         if missing:
             raise ValueError(f"images has no frames for camera(s) {missing}")
+        images = {c: self._frames(c, images[c]) for c in names}
         lengths = {c: len(images[c]) for c in names}
         if len(set(lengths.values())) != 1:
             raise ValueError(f"cameras have different numbers of frames: {lengths}")
@@ -437,7 +508,9 @@ class Test:
         if checkpoint is not None:
             ckpt = Path(checkpoint)
             ckpt.mkdir(parents=True, exist_ok=True)
-            self._check_checkpoint(ckpt, images, n)
+            if restart:
+                _clear_checkpoint(ckpt)
+            self._check_checkpoint(ckpt, images, n, times=times, first=first)
 
         # detection is quick and serial; tracking, the long part, runs per camera,
         # on the executor when one is given (processes, or a dask.distributed Client)
@@ -447,8 +520,13 @@ class Test:
         jobs = {}
         for face in self.faces:
             for cam in face.cameras:
-                frames = list(images[cam])
-                img0 = first[cam] if first is not None and cam in first else frames[0]
+                frames = images[cam]  # streamed: never a list of decoded frames
+                if first is not None and cam in first:
+                    img0 = first[cam]
+                elif isinstance(frames, io.ImageSeries):
+                    img0 = frames.paths[0]
+                else:
+                    img0 = frames[0]
                 if isinstance(img0, str | Path):
                     img0 = io.read_image(img0, grey=False)
                 start = self.grid.detect(img0)
@@ -505,25 +583,174 @@ class Test:
             points=points, strains=strains, axial=axial, tracks=tracks, precision=precision
         )
 
-    def _check_checkpoint(self, ckpt: Path, images, n: int) -> None:
-        """Refuse to resume from a checkpoint made for other inputs or settings."""
-        key = {
+    def _check_checkpoint(self, ckpt: Path, images, n: int, *, times, first=None) -> None:
+        """Refuse to resume from a checkpoint made for other inputs or settings.
+
+        The key holds everything that determines the result (see ``checkpoint`` in
+        :meth:`measure`); a mismatch raises :class:`~stereotriax.errors.CheckpointError`
+        naming each part that changed and how to start afresh.
+        """
+        key = self._checkpoint_key(images, n, times, first)
+        stamp = ckpt / "checkpoint.json"
+        if stamp.exists():
+            try:
+                old = json.loads(stamp.read_text())
+            except (OSError, ValueError):
+                old = {}
+            changes = _key_changes(old.get("key"), key)
+            if changes:
+                raise CheckpointError(
+                    f"checkpoint folder {str(ckpt)!r} holds the work of another run; "
+                    f"changed since: {'; '.join(changes)}. Resuming would mix the two. "
+                    "Start afresh with Test.measure(..., restart=True) (`stereotriax run "
+                    "--restart`), or use a new checkpoint folder"
+                )
+            if old.get("key") == key:
+                return
+            # photos that could not be read before can now: no finished chunk holds them
+        else:
+            leftovers = sorted(p.name for p in ckpt.glob("*.chunk*"))
+            if leftovers:
+                raise CheckpointError(
+                    f"checkpoint folder {str(ckpt)!r} holds chunks ({leftovers[0]}, ...) but "
+                    "no checkpoint.json saying what they were made from; start afresh with "
+                    "restart=True (`stereotriax run --restart`) or use a new folder"
+                )
+        digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
+        with io.atomic_path(stamp) as tmp:
+            tmp.write_text(json.dumps({"digest": digest, "key": key}))
+
+    def _checkpoint_key(self, images, n, times, first) -> dict:
+        tracker = re.sub(r",? ?progress=\w+", "", repr(self.tracker))
+        bounds = set(range(0, n, self.chunk))
+        bounds |= {min(n, lo + self.chunk) - 1 for lo in bounds}
+        faces = {}
+        for f in self.faces:
+            cell = f.cell.to_dict() if hasattr(f.cell, "to_dict") else repr(f.cell)
+            faces[f.name] = {
+                "cameras": {c: _digest(json.dumps(cam.to_dict(), sort_keys=True))
+                            for c, cam in f.cameras.items()},
+                "cell": _digest(json.dumps(cell, sort_keys=True, default=repr)),
+            }  # fmt: skip
+        return {
+            "version": __version__,
             "n_frames": n,
             "chunk": self.chunk,
             "split": self.split,
-            "tracker": repr(self.tracker),
+            "tracker": tracker,
             "grid": repr(self.grid),
-            "first": {c: str(images[c][0])[:200] for c in images},
+            "times": _array_digest(np.asarray(times)),
+            "faces": faces,
+            "first": {
+                c: None if first is None or c not in first else _frame_print(first[c], True)
+                for c in images
+            },
+            "frames": {
+                c: [_frame_print(_item(images[c], i), i in bounds) for i in range(n)]
+                for c in images
+            },
         }
-        digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
-        stamp = ckpt / "checkpoint.json"
-        if stamp.exists():
-            old = json.loads(stamp.read_text()).get("digest")
-            if old != digest:
-                raise ValueError(
-                    f"checkpoint folder {str(ckpt)!r} belongs to another run (other frames "
-                    "or settings); use a new folder or delete it"
-                )
-        else:
-            with io.atomic_path(stamp) as tmp:
-                tmp.write_text(json.dumps({"digest": digest, **key}, indent=1))
+
+
+# --- checkpoint identity ------------------------------------------------------------------
+
+
+def _digest(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _array_digest(a: np.ndarray) -> str:
+    a = np.ascontiguousarray(a)
+    h = hashlib.sha256(f"{a.dtype.str}{a.shape}".encode())
+    h.update(a.view(np.uint8) if a.dtype.kind != "O" else repr(a.tolist()).encode())
+    return h.hexdigest()[:16]
+
+
+def _item(frames, i):
+    """Frame ``i`` without decoding it: its path for a photo series."""
+    if isinstance(frames, io.ImageSeries):
+        return frames.paths[i]
+    item = frames[i]
+    return item.compute() if type(item).__module__.split(".")[0] == "dask" else item
+
+
+def _frame_print(item, content: bool) -> str:
+    """A frame's fingerprint: a photo's name, size, mtime (+ content); an array's bytes."""
+    if item is None:
+        return "missing"
+    if isinstance(item, str | Path):
+        p = Path(item)
+        try:
+            st = p.stat()
+        except OSError:
+            return f"{p.name}|unreadable"
+        out = f"{p.name}|{st.st_size}|{st.st_mtime_ns}"
+        if content:
+            out += "|" + hashlib.sha256(p.read_bytes()).hexdigest()[:16]
+        return out
+    return _array_digest(np.asarray(item))
+
+
+def _key_changes(old, new) -> list[str]:
+    """What differs between two checkpoint keys, in words."""
+    if not isinstance(old, dict):
+        return ["the folder was made by an older stereotriax (no checkpoint key)"]
+    names = {
+        "version": "the stereotriax version",
+        "n_frames": "the number of frames",
+        "chunk": "the chunk setting",
+        "split": "the split setting",
+        "tracker": "the tracker settings",
+        "grid": "the grid settings",
+        "times": "the frame times",
+    }
+    out = []
+    for k, label in names.items():
+        if old.get(k) != new[k]:
+            out.append(f"{label} ({old.get(k)!r} -> {new[k]!r})"[:300])
+    of, nf = old.get("faces") or {}, new["faces"]
+    if set(of) != set(nf):
+        out.append(f"the faces ({sorted(of)} -> {sorted(nf)})")
+    for face in sorted(set(of) & set(nf)):
+        oc, nc = of[face].get("cameras", {}), nf[face]["cameras"]
+        if set(oc) != set(nc):
+            out.append(f"the cameras of face {face!r} ({sorted(oc)} -> {sorted(nc)})")
+        out += [f"the calibration of camera {c!r}" for c in nc if c in oc and oc[c] != nc[c]]
+        if of[face].get("cell") != nf[face]["cell"]:
+            out.append(f"the cell of face {face!r}")
+    ofirst = old.get("first") or {}
+    out += [f"`first` of camera {c!r}" for c, v in new["first"].items() if ofirst.get(c) != v]
+    oframes = old.get("frames") or {}
+    for c, prints in new["frames"].items():
+        before = oframes.get(c)
+        if before == prints:
+            continue
+        if before is None or len(before) != len(prints):
+            out.append(f"the frames of camera {c!r}")
+            continue
+        # a photo that could not be read then is in no finished chunk: it may be back
+        diff = [
+            i
+            for i, (a, b) in enumerate(zip(before, prints, strict=True))
+            if a != b and not a.endswith("|unreadable")
+        ]
+        if not diff:
+            continue
+        i, k = diff[0], len(diff)
+        what = prints[i].split("|")[0] if "|" in prints[i] else "an array"
+        out.append(f"{k} frame(s) of camera {c!r}, first frame {i} ({what})")
+    return out
+
+
+def _clear_checkpoint(ckpt: Path) -> None:
+    """Remove what a run wrote to a checkpoint folder (and nothing else)."""
+    removed = 0
+    for p in ckpt.iterdir():
+        if p.is_file() and (
+            p.name == "checkpoint.json"
+            or re.fullmatch(r".+\.chunk\d+\.(nc|session\.pkl)", p.name)
+            or (p.name.startswith(".") and p.name.endswith(".part"))
+        ):
+            p.unlink()
+            removed += 1
+    log.info("checkpoint folder %s cleared (%d files)", ckpt, removed)

@@ -88,10 +88,17 @@ class _Frames:
     def __len__(self) -> int:
         return len(self._frames)
 
-    def __getitem__(self, i: int) -> np.ndarray:
+    def __getitem__(self, i: int):
+        """Frame ``i``: a 2D array, or the FrameFlag of a photo to skip (io.check_series)."""
         item = self._frames[i]
         if self._dask:
             item = item.compute()
+        if item is None or type(item).__name__ == "FrameFlag":
+            from stereotriax.io import FrameFlag
+
+            if item is None:
+                return FrameFlag(status="missing", reason=f"frame {i} is None (no photo)")
+            return item
         if isinstance(item, (str, os.PathLike)):
             # io.read_image refuses truncated JPEGs, which OpenCV fills with grey
             from stereotriax.io import read_image
@@ -538,6 +545,21 @@ class TrackingSession:
             raise ValueError(f"times must have shape ({n_t},) like frames; got {times.shape}")
         return self._collect(src, range(n_t), times, with_first=False)
 
+    def _skip(self, img) -> int | None:
+        """The frame flag of a frame that is not tracked, or None to track it."""
+        if not isinstance(img, np.ndarray):  # an io.FrameFlag
+            log.info("frame %d flagged %s: %s", self.frames_done, img.status, img.reason)
+            return _F.meanings.index(img.status)
+        if img.shape != self.shape:
+            raise TrackingError(
+                f"frame {self.frames_done} has shape {img.shape} but frame 0 has "
+                f"{self.shape}; all frames of a series must have the same size"
+            )
+        if img.dtype.kind == "f" and not np.isfinite(img).any():
+            log.info("frame %d flagged no_data: no finite pixel", self.frames_done)
+            return _F.no_data
+        return None
+
     def _collect(self, src, indices, times, *, with_first: bool) -> xr.Dataset:
         run = self._run
         n = run.n
@@ -554,11 +576,11 @@ class TrackingSession:
         bar = tqdm(indices, disable=not self.tracker.progress, desc="tracking", unit="frame")
         for k, i in enumerate(bar, start=k0):
             img = src[i]
-            if img.shape != self.shape:
-                raise TrackingError(
-                    f"frame {self.frames_done} has shape {img.shape} but frame 0 has "
-                    f"{self.shape}; all frames of a series must have the same size"
-                )
+            flag = self._skip(img)
+            if flag is not None:  # not tracked: targets lost (NaN), state kept
+                fs[k] = flag
+                self.frames_done += 1
+                continue
             fs[k], pos, zn[k], st[k] = run.step(img, self.frames_done)
             v[k], u[k] = pos[:, 0], pos[:, 1]
             self.frames_done += 1

@@ -213,8 +213,13 @@ STATUS: Final[dict[str, StatusFlags]] = {
     "tracking": StatusFlags(
         "tracking", ("tracked", "predicted", "lost", "out_of_view", "corrected")
     ),
-    # HybridTracker.track, per frame: frames too flat, saturated or dark to track
-    "frame": StatusFlags("frame", ("ok", "flash", "dark")),
+    # HybridTracker.track, per frame: frames too flat, saturated or dark to track, and
+    # photos the tracker skipped (io.check_series, io.ImageSeries): a corrupt file,
+    # another size or camera than frame 0, no photo, no finite pixel
+    "frame": StatusFlags(
+        "frame",
+        ("ok", "flash", "dark", "unreadable", "wrong_size", "wrong_camera", "missing", "no_data"),
+    ),
     # stereotriax.subpixel kernels, per target
     "subpixel": StatusFlags(
         "subpixel",
