@@ -50,7 +50,11 @@ def _run(args) -> int:
     from stereotriax.config import run_config
 
     path = run_config(
-        args.config, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet
+        args.config,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        progress=not args.quiet,
+        restart=args.restart,
     )
     print(f"wrote {path}")
     return 0
@@ -77,6 +81,11 @@ def main(argv=None) -> int:
     where.add_argument("--workers", type=int, default=1, help="local processes (cameras)")
     where.add_argument("--scheduler", default=None, help="dask.distributed scheduler address")
     run.add_argument("--quiet", action="store_true", help="no progress bars")
+    run.add_argument(
+        "--restart",
+        action="store_true",
+        help="clear the checkpoint folder and measure afresh (instead of resuming)",
+    )
     run.set_defaults(func=_run)
 
     args = parser.parse_args(argv)

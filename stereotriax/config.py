@@ -211,7 +211,12 @@ def _frame_times(series: dict) -> np.ndarray:
 
 
 def run_config(
-    path, *, workers: int = 1, scheduler: str | None = None, progress: bool = True
+    path,
+    *,
+    workers: int = 1,
+    scheduler: str | None = None,
+    progress: bool = True,
+    restart: bool = False,
 ) -> Path:
     """Run the test a configuration describes and write its results file.
 
@@ -225,6 +230,8 @@ def run_config(
         Address of a dask.distributed scheduler to track on instead.
     progress
         Progress bars.
+    restart
+        Clear the checkpoint folder and measure afresh (``Test.measure(restart=)``).
     """
     import copy
 
@@ -238,6 +245,7 @@ def run_config(
     if int(workers) != workers or workers < 1:
         raise ConfigurationError(f"workers must be an integer >= 1; got {workers!r}")
     kwargs = {"times": times, "stationary": rc.stationary, "checkpoint": rc.checkpoint}
+    kwargs["restart"] = bool(restart)
     if scheduler is not None:
         from dask.distributed import Client
 

@@ -36,7 +36,7 @@ from stereotriax.errors import (
     CheckpointError,
     CorruptImageError,
     DetectionError,
-    ImageReadError,
+    ResultsReadError,
     TrackingError,
 )
 from stereotriax.strain import StrainMesh, regression_axial_strain
@@ -233,7 +233,7 @@ class Measurement:
                 groups = set(h5.keys())
                 cams = list(h5["tracks"].keys()) if "tracks" in h5 else []
         except OSError as exc:
-            raise ImageReadError(
+            raise ResultsReadError(
                 f"results file {str(path)!r} is corrupt or not a stereotriax results file "
                 f"({exc}); write it again"
             ) from exc
@@ -565,7 +565,7 @@ class Test:
             per_face.append(_points_dataset(face, labels, tri, times))
         points = _merge_faces(per_face)
         mesh = StrainMesh.from_grid(points, layout=self.grid.layout)
-        strains = mesh.strains(points, axis=self.axis)
+        strains = mesh.strains(points, axis=self.axis, cell_axis=self._cell_axes())
         axial = xr.concat(
             [
                 regression_axial_strain(points, domain=d).expand_dims(domain=[d])
@@ -582,6 +582,16 @@ class Test:
         return Measurement(
             points=points, strains=strains, axial=axial, tracks=tracks, precision=precision
         )
+
+    def _cell_axes(self) -> dict:
+        """The cell axis of each face (its RefractiveCell's), for radial strains."""
+        default = ((0.0, 0.0, 0.0), (0.0, 1.0, 0.0))
+        return {
+            f.name: (f.cell.axis_point, f.cell.axis_direction)
+            if hasattr(f.cell, "axis_point")
+            else default
+            for f in self.faces
+        }
 
     def _check_checkpoint(self, ckpt: Path, images, n: int, *, times, first=None) -> None:
         """Refuse to resume from a checkpoint made for other inputs or settings.

@@ -44,6 +44,7 @@ never bridge a gap in the grid (a hidden strip): a quad needs all four labels.
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -146,6 +147,45 @@ def _reference_positions(points: xr.Dataset, reference) -> np.ndarray:
     if not -n <= reference < n:
         raise ValueError(f"reference={reference} is out of range for {n} times")
     return _xyz(points.isel(time=int(reference)), ("face", "target"))
+
+
+def _one_axis(spec, where: str) -> tuple[np.ndarray, np.ndarray]:
+    if hasattr(spec, "axis_point") and hasattr(spec, "axis_direction"):
+        spec = (spec.axis_point, spec.axis_direction)
+    try:
+        point, direction = spec
+        point = np.asarray(point, dtype=float).reshape(3)
+        direction = np.asarray(direction, dtype=float).reshape(3)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{where} must be a RefractiveCell or a (point, direction) pair of 3-vectors; "
+            f"got {spec!r}"
+        ) from None
+    norm = np.linalg.norm(direction)
+    if not (np.isfinite(point).all() and np.isfinite(norm) and norm > 0):
+        raise ValueError(f"{where} needs a finite point and a non-zero finite direction")
+    return point, direction / norm
+
+
+def _cell_axes(cell_axis, faces) -> tuple[np.ndarray, np.ndarray]:
+    """Axis point and unit direction per face, ``(F, 3)`` each."""
+    if cell_axis is None:
+        cell_axis = ((0.0, 0.0, 0.0), (0.0, 1.0, 0.0))
+    if isinstance(cell_axis, Mapping):
+        missing = [f for f in faces if f not in cell_axis]
+        if missing:
+            raise ValueError(f"cell_axis has no axis for face(s) {missing}")
+        pairs = [_one_axis(cell_axis[f], f"cell_axis[{f!r}]") for f in faces]
+    else:
+        pairs = [_one_axis(cell_axis, "cell_axis")] * len(faces)
+    return np.stack([p for p, _ in pairs]), np.stack([d for _, d in pairs])
+
+
+def _distance_to_line(p: np.ndarray, point: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """Distance of points ``(..., F, N, 3)`` from per-face lines ``(F, 3)`` -> ``(..., F, N)``."""
+    d = p - point[:, None, :]
+    along = np.sum(d * direction[:, None, :], axis=-1, keepdims=True)
+    return np.linalg.norm(d - along * direction[:, None, :], axis=-1)
 
 
 def to_log_strain(eps):
@@ -624,6 +664,7 @@ class StrainMesh:
         reference=0,
         measure: str = "nominal",
         axis: str = "cell",
+        cell_axis=None,
     ) -> xr.Dataset:
         """Strains of every element, face and time.
 
@@ -642,11 +683,17 @@ class StrainMesh:
             are nominal by definition; convert with :func:`to_log_strain`.
         axis : {"cell", "fitted", "rigid"}
             Frame of the Fig. 11 strains. ``"cell"``: world frame, radii about the cell
-            axis (x = z = 0). ``"fitted"``: radii about the vertical axis fitted per
-            frame (:func:`fit_axis` ``method="circle"``), so a translating specimen
-            shows no radial strain. ``"rigid"``: all Fig. 11 strains in the specimen
-            frame that follows the best-fit rigid motion from the reference
-            (translation and rotation about any axis removed).
+            axis (``cell_axis``; default x = z = 0). ``"fitted"``: radii about the
+            vertical axis fitted per frame (:func:`fit_axis` ``method="circle"``), so
+            a translating specimen shows no radial strain. ``"rigid"``: all Fig. 11
+            strains in the specimen frame that follows the best-fit rigid motion from
+            the reference (translation and rotation about any axis removed).
+        cell_axis : optional
+            The cell axis for ``axis="cell"`` and ``"rigid"``: a
+            :class:`~stereotriax.refraction.RefractiveCell` (its ``axis_point`` and
+            ``axis_direction``), a pair ``(point, direction)`` of 3-vectors in mm, or a
+            mapping of face name to either. Default: the world ``y`` axis through
+            x = z = 0. Radii are distances from this line.
 
         Returns
         -------
@@ -697,8 +744,9 @@ class StrainMesh:
             rad = np.hypot(pos[..., 0] - a[:, None, None], pos[..., 2] - b[:, None, None])
             rad0 = np.hypot(ref[..., 0] - a0[0], ref[..., 2] - b0[0])
         else:
-            rad = np.hypot(frame[..., 0], frame[..., 2])
-            rad0 = np.hypot(ref[..., 0], ref[..., 2])
+            a_pt, a_dir = _cell_axes(cell_axis, points["face"].values)
+            rad = _distance_to_line(frame, a_pt, a_dir)
+            rad0 = _distance_to_line(ref, a_pt, a_dir)
 
         p0 = ref[:, idx, :]  # (F, E, 4, 3)
         r0 = rad0[:, idx]  # (F, E, 4)
