@@ -404,10 +404,18 @@ class Test:
             except (CorruptImageError, DetectionError, TrackingError) as exc:
                 log.warning("camera %s, frame %d: no coarse pass (%s)", name, j, exc)
                 errors.append(f"frame {j}: {exc}")
-        raise TrackingError(
-            f"camera {name!r}: no frame of the chunk {lo}..{hi - 1} could seed it "
-            f"({'; '.join(errors) or 'every frame is flagged'}); use split='cameras'"
-        )
+        # no frame to seed from: the flagged frames need no seed, and any other one
+        # is searched from the frame-0 positions
+        import copy
+
+        log.warning(
+            "camera %s: no frame of the chunk %d..%d could seed it (%s); its frames are "
+            "tracked from the frame-0 positions",
+            name, lo, hi - 1, "; ".join(errors) or "every frame is flagged",
+        )  # fmt: skip
+        session = copy.deepcopy(session0)
+        session.frames_done = lo
+        return session
 
     def _frames(self, cam, frames):
         """A camera's frames as the tracker streams them.

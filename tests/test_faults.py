@@ -4,12 +4,18 @@ Finished work must be kept, no partial file may be left where a result is expect
 and the run resumed from its checkpoint folder must give the identical result.
 
 The series is tiny (4 frames, 2 cameras, chunks of 2 frames: two checkpoint chunks
-per camera) so that the whole file stays well under a minute.
+per camera; 10 frames re-encoded from those 4 for the series with bad photos and the
+run killed at a random frame) so that the whole file stays around a minute.
+
+Also here: a checkpoint folder of another run (other photos, arrays or settings) is
+refused, naming what changed, and ``restart`` measures afresh; bad photos in the
+middle of a series are flagged per frame and camera and the rest is measured.
 """
 
 import errno
 import importlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -21,8 +27,10 @@ import pytest
 import xarray as xr
 
 from stereotriax import io
-from stereotriax.errors import ImageReadError
-from stereotriax.rig import Measurement
+from stereotriax.errors import CheckpointError, ResultsReadError
+from stereotriax.rig import Face, Measurement, Test
+from stereotriax.targets import TargetGrid
+from stereotriax.tracking import HybridTracker
 
 synthetic = pytest.importorskip("stereotriax.synthetic")
 
@@ -91,7 +99,11 @@ cell = {{ outer_radius = {rig.cell.outer_radius}, inner_radius = {rig.cell.inner
     from stereotriax.config import run_config
 
     reference = Measurement.open(run_config(plain, progress=False))  # uninterrupted
-    return {"root": root, "resumable": resumable, "reference": reference}
+    photos = {c: io.list_images(root / "photos" / c) for c in rig.cameras}
+    return {
+        "root": root, "resumable": resumable, "reference": reference, "rig": rig,
+        "photos": photos, "eps": eps, "grid": specimen.grid,
+    }  # fmt: skip
 
 
 def _fresh(lab, name):
@@ -218,7 +230,7 @@ def test_corrupt_checkpoint_chunk_is_named(lab):
     run_config(cfg, progress=False)
     chunk = sorted(ckpt.glob("*.chunk*.nc"))[0]
     chunk.write_bytes(chunk.read_bytes()[:100])  # damaged on disk after the run
-    with pytest.raises(ImageReadError, match=rf"{chunk.name}.* corrupt .*delete it"):
+    with pytest.raises(ResultsReadError, match=rf"{chunk.name}.* corrupt .*delete it"):
         run_config(cfg, progress=False)
 
 
@@ -238,3 +250,134 @@ def test_disk_full_while_writing_zarr(tmp_path, monkeypatch):
     monkeypatch.undo()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.zarr"]
     xr.testing.assert_identical(io.open_results(path), ds)
+
+
+# --- checkpoint identity --------------------------------------------------------------
+
+
+def _test(lab, **changes):
+    rig = lab["rig"]
+    opts = {
+        "grid": TargetGrid(layout=lab["grid"], row_colour="red", column_colour="green"),
+        "tracker": HybridTracker(progress=False),
+        "chunk": 2,
+    }
+    opts.update({k: v for k, v in changes.items() if k in ("grid", "tracker", "chunk", "split")})
+    cameras = changes.get("cameras", dict(rig.cameras))
+    face = Face(name="front", cameras=cameras, cell=changes.get("cell", rig.cell))
+    return Test([face], **opts)
+
+
+def _last_strain(m: Measurement) -> float:
+    return float(m.axial["eps_a"].sel(domain="whole").isel(face=0, time=-1))
+
+
+def test_stale_checkpoint_of_other_arrays_is_refused(lab, tmp_path):
+    """The issue's scenario: series B shares A's first frames; the folder is A's."""
+    photos = lab["photos"]
+    grey = {c: [io.read_image(p) for p in ps] for c, ps in photos.items()}
+    first = {c: io.read_image(ps[0], grey=False) for c, ps in photos.items()}
+    a = {c: np.stack([g[0], g[1], g[2]]) for c, g in grey.items()}  # ends at 0.1 %
+    b = {c: np.stack([g[0], g[1], g[3]]) for c, g in grey.items()}  # ends at 0.2 %
+    ckpt = tmp_path / "ckpt"
+    m_a = _test(lab).measure(a, first=first, checkpoint=ckpt)
+    assert abs(_last_strain(m_a) - lab["eps"][2]) < 1e-4
+    with pytest.raises(CheckpointError, match=r"frame\(s\) of camera 'front_left', first frame 2"):
+        _test(lab).measure(b, first=first, checkpoint=ckpt)
+    fresh = _test(lab).measure(b, first=first, checkpoint=ckpt, restart=True)
+    assert abs(_last_strain(fresh) - lab["eps"][3]) < 1e-4  # B's strain, not A's
+    xr.testing.assert_identical(fresh.points, _test(lab).measure(b, first=first).points)
+
+
+def test_stale_checkpoint_of_a_replaced_photo_is_refused(lab, tmp_path):
+    import shutil
+
+    folders = {}
+    for c, ps in lab["photos"].items():
+        folders[c] = tmp_path / c
+        folders[c].mkdir()
+        for i in range(3):  # series A: frames 0, 1, 2
+            shutil.copy2(ps[i], folders[c] / f"img{i}.jpg")
+    images = {c: io.list_images(f) for c, f in folders.items()}
+    ckpt = tmp_path / "ckpt"
+    m_a = _test(lab).measure(images, checkpoint=ckpt)
+    # the user replaces the last photo by another of the same name (series B), keeping
+    # the old modification time as a copy tool may
+    victim = images["front_right"][2]
+    stamp = victim.stat()
+    shutil.copyfile(lab["photos"]["front_right"][3], victim)
+    os.utime(victim, ns=(stamp.st_atime_ns, stamp.st_mtime_ns))
+    with pytest.raises(
+        CheckpointError,
+        match=r"1 frame\(s\) of camera 'front_right', first frame 2 \(img2\.jpg\).*restart=True",
+    ):
+        _test(lab).measure(images, checkpoint=ckpt)
+    for c in ("front_left",):
+        shutil.copyfile(lab["photos"][c][3], images[c][2])
+    fresh = _test(lab).measure(images, checkpoint=ckpt, restart=True)
+    assert abs(_last_strain(m_a) - lab["eps"][2]) < 1e-4
+    assert abs(_last_strain(fresh) - lab["eps"][3]) < 1e-4
+    xr.testing.assert_identical(fresh.points, _test(lab).measure(images).points)
+    # a matching resume loads every chunk and gives the identical result
+    again = _test(lab).measure(images, checkpoint=ckpt)
+    xr.testing.assert_identical(again.points, fresh.points)
+
+
+def test_each_changed_setting_is_named(lab, tmp_path, monkeypatch):
+    import dataclasses
+
+    import stereotriax.rig as rigmod
+
+    photos = {c: ps[:2] for c, ps in lab["photos"].items()}
+    ckpt = tmp_path / "ckpt"
+    _test(lab).measure(photos, checkpoint=ckpt)
+    rig = lab["rig"]
+    cams = dict(rig.cameras)
+    cams["front_left"] = dataclasses.replace(cams["front_left"], fx=cams["front_left"].fx + 1)
+    changes = {
+        "the chunk setting": ({"chunk": 3}, {}),
+        "the split setting": ({"split": "time"}, {}),
+        "the tracker settings": ({"tracker": HybridTracker(progress=False, search=5)}, {}),
+        "the grid settings": (
+            {"grid": TargetGrid(layout=lab["grid"], row_colour="red", column_colour="blue")},
+            {},
+        ),
+        "the frame times": ({}, {"times": [0.0, 5.0]}),
+        "`first` of camera 'front_left'": (
+            {},
+            {"first": {"front_left": io.read_image(photos["front_left"][0], grey=False)}},
+        ),
+        "the calibration of camera 'front_left'": ({"cameras": cams}, {}),
+        "the cell of face 'front'": (
+            {"cell": dataclasses.replace(rig.cell, n_water=1.34)},
+            {},
+        ),
+        "the number of frames": ({}, {"images": {c: ps[:1] for c, ps in photos.items()}}),
+    }
+    for name, (test_opts, call) in changes.items():
+        images = call.pop("images", photos)
+        with pytest.raises(CheckpointError, match=re.escape(name)):
+            _test(lab, **test_opts).measure(images, checkpoint=ckpt, **call)
+    monkeypatch.setattr(rigmod, "__version__", "9.9")
+    with pytest.raises(CheckpointError, match="the stereotriax version"):
+        _test(lab).measure(photos, checkpoint=ckpt)
+    monkeypatch.undo()
+    _test(lab).measure(photos, checkpoint=ckpt)  # nothing changed: resumes
+
+
+def test_cli_restart_clears_a_stale_checkpoint(lab, capsys):
+    from stereotriax.cli import main
+
+    cfg, out, ckpt = _fresh(lab, "restart")
+    assert main(["run", str(cfg), "--quiet"]) == 0
+    cfg.write_text(cfg.read_text().replace("chunk = 2", "chunk = 3"))
+    capsys.readouterr()
+    assert main(["run", str(cfg), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "the chunk setting (2 -> 3)" in err and "--restart" in err
+    assert main(["run", str(cfg), "--quiet", "--restart"]) == 0
+    assert sorted(p.name for p in ckpt.glob("front_left.chunk*.nc")) == [
+        "front_left.chunk00000.nc",
+        "front_left.chunk00001.nc",
+    ]  # chunks of 3 frames now
+    _assert_same(Measurement.open(out), lab["reference"])

@@ -96,13 +96,39 @@ def test_points_match_ground_truth_labels(lab, serial):
         assert np.nanmax(np.abs(err)) < 0.1, a  # mm: every label is the right target
 
 
-def test_match_views_requires_two_cameras(serial):
-    tr = list(serial.tracks.values())
-    labels, uv = match_views(tr)
-    assert uv.shape[:3] == (2, tr[0].sizes["time"], len(labels))
-    one = tr[0].isel(target=slice(0, 5))
-    labels, _ = match_views([one, tr[1].isel(target=slice(100, 105))])
-    assert len(labels) == 0 or set(labels) <= set(zip(one.row.values, one.col.values, strict=True))
+def _tracks(rows, cols, rng, n_time=3, status=None):
+    """A hand-made tracking result over (time, target) with labels (row, col)."""
+    n = len(rows)
+    st = np.zeros((n_time, n), np.int8) if status is None else np.asarray(status, np.int8)
+    return xr.Dataset(
+        {
+            "u": (("time", "target"), rng.uniform(0, 100, (n_time, n))),
+            "v": (("time", "target"), rng.uniform(0, 100, (n_time, n))),
+            "status": (("time", "target"), st),
+        },
+        coords={"time": np.arange(n_time), "row": ("target", rows), "col": ("target", cols)},
+    )
+
+
+def test_match_views_requires_two_cameras(rng):
+    from stereotriax.vocabulary import STATUS
+
+    a = _tracks(np.array([0, 0, 1, 2, 5]), np.array([0, 1, 0, 2, 5]), rng)
+    b = _tracks(np.array([2, 9, 0, 1]), np.array([2, 9, 1, 0]), rng)  # other order
+    labels, uv = match_views([a, b])
+    # the labels seen by both, worked out by hand: (0, 1), (1, 0), (2, 2)
+    assert list(labels) == [(0, 1), (1, 0), (2, 2)]
+    assert uv.shape == (2, 3, 3, 2)
+    assert_allclose(uv[0, :, :, 0], a["u"].values[:, [1, 2, 3]], rtol=0, atol=0)
+    assert_allclose(uv[1, :, :, 1], b["v"].values[:, [2, 3, 0]], rtol=0, atol=0)
+    # targets seen by one camera only are no match; a lost track is NaN, not a number
+    labels, _ = match_views([a, _tracks(np.array([7, 8]), np.array([7, 8]), rng)])
+    assert len(labels) == 0
+    lost = np.zeros((3, 4), np.int8)
+    lost[1, 0] = STATUS["tracking"].lost
+    labels, uv = match_views([a, _tracks(b.row.values, b.col.values, rng, status=lost)])
+    assert np.isnan(uv[1, 1, labels.get_loc((2, 2))]).all()
+    assert np.isfinite(uv[1, [0, 2], labels.get_loc((2, 2))]).all()
 
 
 def test_results_file_round_trip(serial, tmp_path):

@@ -276,8 +276,16 @@ def test_weighted_centroid_closer(rng):
     rows, cols, theta, Y = cylinder_grid()
     cam = pair(0.5)[0]
     img, cen, _, vis = draw_cylinder(cam, rows, cols, theta, Y, rng=rng)
-    ds = TargetGrid(centroid="weighted").detect(img)
-    _check_numbering(ds, rows, cols, cen, vis, atol=0.2)
+    rms = {}
+    for kind in ("binary", "weighted"):
+        ds = TargetGrid(centroid=kind).detect(img)
+        idx = _check_numbering(ds, rows, cols, cen, vis, atol=0.5)  # right labels
+        err = np.stack([ds.u.values, ds.v.values], 1) - cen[idx]
+        rms[kind] = float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
+    # both run on the same image and are scored on the rendered centroids: the
+    # intensity-weighted centroid is closer than the binary one, by a clear margin
+    assert rms["weighted"] < 0.2
+    assert rms["weighted"] < 0.75 * rms["binary"], rms
 
 
 @pytest.mark.parametrize("layout", ["square", "staggered"])
