@@ -379,11 +379,7 @@ class ImageSeries(Sequence):
         times are not strictly increasing (duplicated or out of order files), naming
         the first offending pair.
         """
-        raw = np.array(
-            [np.datetime64("NaT") if p is None else exif_time(p) or np.datetime64("NaT")
-             for p in self.paths],
-            "M8[ns]",
-        )  # fmt: skip
+        raw = np.array([_time_or_nat(p, self.camera) for p in self.paths], "M8[ns]")
         times = raw + np.timedelta64(round(self.clock_offset * 1e9), "ns")
         _check_increasing(times, self.paths, self.camera)
         return times
@@ -399,6 +395,18 @@ class ImageSeries(Sequence):
             for p in self.paths
         ]
         return da.stack(lazy)
+
+
+def _time_or_nat(path, camera) -> np.datetime64:
+    """EXIF time of a photo; NaT without one, or for a photo that is not readable."""
+    if path is None:
+        return np.datetime64("NaT")
+    try:
+        t = exif_time(path)
+    except ImageReadError as exc:
+        log.warning("camera %s: no EXIF time (%s)", camera, exc)
+        return np.datetime64("NaT")
+    return np.datetime64("NaT") if t is None else t
 
 
 def _check_increasing(times, paths, camera) -> None:
@@ -460,6 +468,28 @@ def _header(path: Path):
         if sub.isdigit() and not np.isnat(t):
             t = t + np.timedelta64(round(float(f"0.{sub}") * 1e9), "ns")
     return size, ident, t
+
+
+def _place_untimed(k: np.ndarray, untimed: np.ndarray, n_frames: int, camera: str):
+    """Frames of photos without a time (an unreadable photo), by their neighbours.
+
+    Each goes to the frame after the last timed photo before it, if that frame comes
+    before the next timed photo's.
+    """
+    k = k.copy()
+    prev = -1
+    for i in range(k.size):
+        if not untimed[i]:
+            prev = k[i]
+            continue
+        nxt = next((k[j] for j in range(i + 1, k.size) if not untimed[j]), n_frames)
+        if prev + 1 >= nxt:
+            raise SeriesError(
+                f"camera {camera!r}: photo {i} carries no EXIF time and no frame is free "
+                "between its neighbours; remove it or fix its time"
+            )
+        prev = k[i] = prev + 1
+    return k
 
 
 def check_series(series, *, camera: str | None = None) -> ImageSeries:
@@ -596,15 +626,16 @@ def align_series(
     stamps = {}
     for c in names:
         t = series[c].times
-        if np.isnat(t).any():
+        if np.isnat(t).sum() * 2 > t.size:
             raise SeriesError(
-                f"camera {c!r}: {int(np.isnat(t).sum())} photo(s) carry no EXIF time; "
-                "photos can only be matched across cameras by time"
+                f"camera {c!r}: {int(np.isnat(t).sum())} of {t.size} photo(s) carry no EXIF "
+                "time; photos can only be matched across cameras by time"
             )
         stamps[c] = t
-    allt = np.sort(np.concatenate(list(stamps.values())))
+    allt = np.sort(np.concatenate([t[~np.isnat(t)] for t in stamps.values()]))
     if tolerance is None:
-        steps = np.concatenate([np.diff(t) for t in stamps.values()]) / np.timedelta64(1, "s")
+        steps = np.concatenate([np.diff(t[~np.isnat(t)]) for t in stamps.values()])
+        steps = steps / np.timedelta64(1, "s")
         tolerance = 0.5 * float(np.median(steps)) if steps.size else 0.0
     tol = np.timedelta64(round(tolerance * 1e9), "ns")
     # frames: clusters of photo times closer than the tolerance
@@ -617,6 +648,7 @@ def align_series(
     for c in names:
         t = stamps[c]
         k = np.searchsorted(frames, t, side="right") - 1
+        k = _place_untimed(k, np.isnat(t), frames.size, c)
         if np.unique(k).size != k.size:
             raise SeriesError(
                 f"camera {c!r} has two photos within {tolerance:g} s of one frame; "

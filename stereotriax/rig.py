@@ -497,13 +497,13 @@ class Test:
         missing = [c for c in names if c not in images]
         if missing:
             raise ValueError(f"images has no frames for camera(s) {missing}")
-        images = {c: self._frames(c, images[c]) for c in names}
         lengths = {c: len(images[c]) for c in names}
         if len(set(lengths.values())) != 1:
             raise ValueError(f"cameras have different numbers of frames: {lengths}")
         n = next(iter(lengths.values()))
         if n < 1:
             raise ValueError("images holds no frames")
+        images = {c: self._frames(c, images[c]) for c in names}  # before any tracking
         times = np.arange(n, dtype=float) if times is None else np.asarray(times)
         if times.shape != (n,):
             raise ValueError(f"times must have shape ({n},); got {times.shape}")

@@ -25,12 +25,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import xarray as xr
+from numpy.testing import assert_allclose
 
 from stereotriax import io
-from stereotriax.errors import CheckpointError, ResultsReadError
+from stereotriax.errors import CheckpointError, ResultsReadError, SeriesError
 from stereotriax.rig import Face, Measurement, Test
 from stereotriax.targets import TargetGrid
 from stereotriax.tracking import HybridTracker
+from stereotriax.vocabulary import STATUS
 
 synthetic = pytest.importorskip("stereotriax.synthetic")
 
@@ -381,3 +383,184 @@ def test_cli_restart_clears_a_stale_checkpoint(lab, capsys):
         "front_left.chunk00001.nc",
     ]  # chunks of 3 frames now
     _assert_same(Measurement.open(out), lab["reference"])
+
+
+# --- bad photos in the middle of a series -----------------------------------------------
+
+STATES = [0, 1, 1, 2, 2, 2, 3, 3, 3, 3]  # which rendered frame each of the 10 frames shows
+START = np.datetime64("2026-03-01T10:00:00", "ms")
+
+
+def _write_series(lab, folder: Path) -> dict:
+    """Ten frames per camera from the four rendered ones, with EXIF time and camera."""
+    out = {}
+    for c, ps in lab["photos"].items():
+        (folder / c).mkdir(parents=True)
+        colour = [io.read_image(p, grey=False) for p in ps]
+        out[c] = [
+            io.write_jpeg(folder / c / f"{c}_{i:03d}.jpg", colour[k], time=_t(i), camera=c)
+            for i, k in enumerate(STATES)
+        ]
+    return out
+
+
+def _t(i):
+    return START + np.timedelta64(10 * i, "s")
+
+
+@pytest.fixture(scope="module")
+def long_series(lab, tmp_path_factory):
+    """The clean ten-frame series and its uninterrupted measurement."""
+    folder = tmp_path_factory.mktemp("long")
+    paths = _write_series(lab, folder / "clean")
+    clean = _test(lab, chunk=3).measure(paths, times=10.0 * np.arange(len(STATES)))
+    return {"folder": folder, "paths": paths, "clean": clean}
+
+
+def _flags(m: Measurement, cam: str) -> list[str]:
+    return [STATUS["frame"].meanings[f] for f in m.tracks[cam]["frame_status"].values]
+
+
+def test_bad_photos_mid_series_are_flagged_and_the_rest_measured(lab, long_series, tmp_path):
+    left, right = "front_left", "front_right"
+    paths = _write_series(lab, tmp_path / "bad")
+    grey = io.read_image(paths[left][0], grey=False)
+    data = paths[left][3].read_bytes()
+    paths[left][3].write_bytes(data[: len(data) // 2])  # truncated JPEG
+    small = io.read_image(paths[right][4], grey=False)[:-8]
+    io.write_jpeg(paths[right][4], small, time=_t(4), camera=right)  # another size
+    io.write_jpeg(paths[left][5], io.read_image(paths[right][5], grey=False), time=_t(5),
+                  camera=right)  # fmt: skip  # a photo from the other camera
+    paths[right][6].write_text("not a photo")  # an unreadable file
+    io.write_jpeg(paths[left][7], np.full_like(grey, 255), time=_t(7), camera=left)  # flash
+    io.write_jpeg(paths[right][7], (io.read_image(paths[right][7], grey=False) * 0.05)
+                  .astype(np.uint8), time=_t(7), camera=right)  # fmt: skip  # dark
+    paths[right][8].unlink()  # missing from this camera only
+    series = {c: io.ImageSeries.from_folder(tmp_path / "bad" / c, camera=c) for c in paths}
+    with pytest.raises(ValueError, match="different numbers of frames"):
+        _test(lab, chunk=3).measure(series)  # unaligned, frame 9 would meet frame 8
+    aligned, times = io.align_series(series)
+    assert aligned[right].paths[8] is None and len(aligned[right]) == len(STATES)
+    seconds = (times - times[0]) / np.timedelta64(1, "s")
+    assert_allclose(seconds, 10.0 * np.arange(len(STATES)), rtol=0, atol=1e-6)
+    ckpt = tmp_path / "ckpt"
+    m = _test(lab, chunk=3).measure(aligned, times=seconds, checkpoint=ckpt)
+    ok = "ok"
+    assert _flags(m, left) == [ok, ok, ok, "unreadable", ok, "wrong_camera", ok, "flash", ok, ok]
+    assert _flags(m, right) == [ok, ok, ok, ok, "wrong_size", ok, "unreadable", "dark",
+                                "missing", ok]  # fmt: skip
+    for cam in (left, right):
+        tr = m.tracks[cam]
+        flagged = tr["frame_status"].values != 0
+        assert np.isnan(tr["u"].values[flagged]).all()
+        assert (tr["status"].values[flagged] == STATUS["tracking"].lost).all()
+    # the rest of the series is measured, as in the clean run
+    clean = long_series["clean"].points
+    both = [0, 1, 2, 9]
+    for a in "xyz":
+        assert_allclose(m.points[a].values[both], clean[a].values[both], rtol=0, atol=5e-3)
+    assert np.isnan(m.points["x"].values[3:9]).all()  # one view left: no 3D point
+    assert (m.points["status"].values[3:9] == STATUS["triangulation"].too_few_views).all()
+    eps = m.axial["eps_a"].sel(domain="whole").isel(face=0).values
+    assert abs(eps[-1] - lab["eps"][3]) < 1e-4
+    assert len(list(ckpt.glob("*.chunk*.nc"))) == 2 * 4  # every chunk was finished
+    # split by time: the same flags, a chunk starting on a bad photo seeds from the next
+    by_time = _test(lab, chunk=3, split="time").measure(aligned, times=seconds)
+    for cam in (left, right):
+        assert _flags(by_time, cam) == _flags(m, cam)
+    assert_allclose(by_time.points["y"].values[both], clean["y"].values[both], rtol=0, atol=5e-3)
+
+
+def test_duplicated_or_out_of_order_exif_times_stop_before_tracking(lab, long_series, tmp_path):
+    import shutil
+
+    for case in ("duplicated", "out of order"):
+        folder = tmp_path / case.replace(" ", "_")
+        shutil.copytree(long_series["folder"] / "clean", folder)
+        victim = folder / "front_left" / "front_left_004.jpg"
+        if case == "duplicated":
+            shutil.copyfile(folder / "front_left" / "front_left_003.jpg", victim)
+        else:
+            img = io.read_image(victim, grey=False)
+            io.write_jpeg(victim, img, time=_t(1) + np.timedelta64(500, "ms"), camera="x")
+        images = {c: io.list_images(folder / c) for c in lab["photos"]}
+        ckpt = folder / "ckpt"
+        what = rf"camera 'front_left' are not increasing \({case}\)"
+        order = r"front_left_003\.jpg .* then front_left_004\.jpg"
+        with pytest.raises(SeriesError, match=rf"{what}.*{order}"):
+            _test(lab, chunk=3).measure(images, checkpoint=ckpt)
+        assert not list(ckpt.glob("*.chunk*"))  # refused before any tracking
+
+
+def test_a_bad_first_photo_stops_before_tracking(lab, long_series, tmp_path):
+    paths = _write_series(lab, tmp_path / "s")
+    paths["front_right"][0].write_bytes(b"")
+    with pytest.raises(SeriesError, match=r"camera 'front_right': frame 0, the reference"):
+        _test(lab, chunk=3).measure(paths)
+
+
+RANDOM_KILL = """
+import sys, time
+from pathlib import Path
+import stereotriax.tracking as tracking
+marker, at = sys.argv[1], int(sys.argv[2])
+if at >= 0:
+    real = tracking._Run.step
+    count = {"n": 0}
+    def step(self, img, t):
+        count["n"] += 1
+        if count["n"] == at:
+            Path(marker).write_text(str(t))
+            time.sleep(60)
+        return real(self, img, t)
+    tracking._Run.step = step
+from stereotriax.cli import main
+sys.exit(main(sys.argv[3:]))
+"""
+
+
+def test_killed_at_a_random_frame_resumes_to_the_identical_result(lab, long_series, tmp_path):
+    from stereotriax.config import run_config
+
+    folder = long_series["folder"] / "clean"
+    text = lab["resumable"].read_text().replace('"photos/', f'"{folder}/')
+    text = text.replace("chunk = 2", "chunk = 3").replace('"ckpt"', f'"{tmp_path / "ckpt"}"')
+    text = text.replace('"out/results.nc"', f'"{tmp_path / "out.nc"}"')
+    text = text.replace('"cameras.json"', f'"{lab["root"] / "cameras.json"}"')
+    cfg = tmp_path / "run.toml"
+    cfg.write_text(text)
+    plain = tmp_path / "plain.toml"
+    plain.write_text(text.replace(f'checkpoint = "{tmp_path / "ckpt"}"\n', "").replace(
+        "out.nc", "plain.nc"))  # fmt: skip
+    reference = Measurement.open(run_config(plain, progress=False))
+    n_steps = 2 * (len(STATES) - 1)  # frames tracked after frame 0, both cameras
+    at = int(np.random.default_rng().integers(2, n_steps))  # any frame but the first
+    marker = tmp_path / "paused"
+    with open(tmp_path / "log", "wb") as fh:
+        proc = subprocess.Popen(
+            [sys.executable, "-c", RANDOM_KILL, str(marker), str(at), "run", str(cfg), "--quiet"],
+            cwd=tmp_path, stdout=fh, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+        try:
+            deadline = time.monotonic() + 120.0
+            while not marker.exists():
+                assert proc.poll() is None, (tmp_path / "log").read_text()
+                assert time.monotonic() < deadline, "the run never reached the frame"
+                time.sleep(0.02)
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert proc.returncode == -signal.SIGKILL, at
+    assert not (tmp_path / "out.nc").exists()
+    again = subprocess.run(
+        [sys.executable, "-c", RANDOM_KILL, "-", "-1", "run", str(cfg), "--quiet"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert again.returncode == 0, again.stderr
+    result = Measurement.open(tmp_path / "out.nc")
+    _assert_same(result, reference)
+    for cam, tr in reference.tracks.items():
+        xr.testing.assert_identical(result.tracks[cam], tr)
