@@ -473,8 +473,8 @@ def _header(path: Path):
 def _place_untimed(k: np.ndarray, untimed: np.ndarray, n_frames: int, camera: str):
     """Frames of photos without a time (an unreadable photo), by their neighbours.
 
-    Each goes to the frame after the last timed photo before it, if that frame comes
-    before the next timed photo's.
+    A run of untimed photos goes to the frames between their timed neighbours when
+    there are exactly as many free frames there as photos; otherwise it is ambiguous.
     """
     k = k.copy()
     prev = -1
@@ -483,10 +483,12 @@ def _place_untimed(k: np.ndarray, untimed: np.ndarray, n_frames: int, camera: st
             prev = k[i]
             continue
         nxt = next((k[j] for j in range(i + 1, k.size) if not untimed[j]), n_frames)
-        if prev + 1 >= nxt:
+        n_untimed = next((j for j in range(i, k.size) if not untimed[j]), k.size) - i
+        if nxt - prev - 1 != n_untimed:
             raise SeriesError(
-                f"camera {camera!r}: photo {i} carries no EXIF time and no frame is free "
-                "between its neighbours; remove it or fix its time"
+                f"camera {camera!r}: photo {i} carries no EXIF time and its frame is not "
+                f"certain ({nxt - prev - 1} frame(s) free between its neighbours for "
+                f"{n_untimed} untimed photo(s)); remove it or fix its time"
             )
         prev = k[i] = prev + 1
     return k

@@ -156,3 +156,42 @@ def test_calibration_info_round_trip(tmp_path):
     assert io.load_calibration_info(plain) == {}
     with pytest.raises(ValueError, match="not in cameras"):
         io.save_cameras(tmp_path / "bad.json", {"a": cam}, calibration={"b": {}})
+
+
+def test_exif_camera_round_trip(tmp_path, rng):
+    a = io.write_jpeg(tmp_path / "a.jpg", _image(rng), camera="front_left")
+    b = io.write_jpeg(tmp_path / "b.jpg", _image(rng))
+    assert io.exif_camera(a) == "stereotriax||front_left"
+    assert io.exif_camera(b) is None
+
+
+def test_image_series_streams_and_slices_without_decoding(tmp_path, rng, monkeypatch):
+    import pickle
+
+    frames = [_image(rng) for _ in range(6)]
+    for i, f in enumerate(frames):
+        io.write_jpeg(tmp_path / f"f{i}.jpg", f, quality=100)
+    series = io.ImageSeries.from_folder(tmp_path, camera="c")
+    decoded = []
+    real = io.read_image
+    monkeypatch.setattr(io, "read_image", lambda p, **k: decoded.append(p) or real(p, **k))
+    part = series[2:5]
+    assert isinstance(part, io.ImageSeries) and len(part) == 3 and decoded == []
+    assert part.paths == series.paths[2:5] and part.camera == "c"
+    assert_array_equal(part[-1], real(tmp_path / "f4.jpg"))
+    assert decoded == [tmp_path / "f4.jpg"]  # one frame decoded, on demand
+    assert pickle.loads(pickle.dumps(part)) == part  # for process executors
+    with pytest.raises(IndexError):
+        part[3]
+    # the tracker takes a series as it takes a list of paths
+    from stereotriax.tracking import _Frames
+
+    src = _Frames(series)
+    assert len(src) == 6 and src[1].shape == (48, 64)
+    flagged = io.ImageSeries(paths=[*series.paths[:2], None], flags=[None, "wrong_size", None])
+    assert _Frames(flagged)[1].status == "wrong_size"
+    assert _Frames(flagged)[2].status == "missing"
+    with pytest.raises(ValueError, match="flags must have one entry per path"):
+        io.ImageSeries(paths=series.paths, flags=[None])
+    with pytest.raises(ValueError, match="status must be a frame flag"):
+        io.FrameFlag(status="ok", reason="")

@@ -30,6 +30,8 @@ from stereotriax.errors import (
     DetectionError,
     GeometryError,
     ImageReadError,
+    ResultsReadError,
+    SeriesError,
     TrackingError,
 )
 from stereotriax.refraction import FlatWindow, RefractiveCell
@@ -657,7 +659,7 @@ def test_bad_results_calibration_and_config_files(tmp_path):
         io.open_results(tmp_path / "x.nc")
     (tmp_path / "junk.nc").write_text("junk")
     # fixed: was a bare OSError "file signature not found"
-    with pytest.raises(ImageReadError, match="corrupt or not written by write_results"):
+    with pytest.raises(ResultsReadError, match="corrupt or not written by write_results"):
         io.open_results(tmp_path / "junk.nc")
     with pytest.raises(ValueError, match="format must be 'netcdf' or 'zarr'"):
         io.write_results(xr.Dataset(), tmp_path / "x.nc", format="csv")
@@ -949,7 +951,10 @@ def test_track_flags_flash_and_dark_frames(tracker, left):
     flash = np.full_like(g[0], 255)
     dark = (g[0] * 0.05).astype(np.uint8)
     out = tracker.track([g[0], flash, dark, np.full(g[0].shape, np.nan), g[1]], start)
-    assert out["frame_status"].values.tolist()[:3] == [FRAME.ok, FRAME.flash, FRAME.dark]
+    # fixed: the all-NaN float frame had every target lost but frame_status ok
+    assert out["frame_status"].values.tolist() == [
+        FRAME.ok, FRAME.flash, FRAME.dark, FRAME.no_data, FRAME.ok
+    ]  # fmt: skip
     for k in (1, 2, 3):
         assert (out["status"].values[k] == TRK.lost).all()
         assert np.isnan(out["u"].values[k]).all()
@@ -1096,10 +1101,129 @@ def test_complex_points_are_refused_not_cast():
 
 
 def test_measurement_open_names_a_corrupt_file(tmp_path):
-    from stereotriax.errors import ImageReadError
+    from stereotriax.errors import ResultsReadError
     from stereotriax.rig import Measurement
 
     bad = tmp_path / "results.nc"
     bad.write_bytes(b"not a netCDF file at all")
-    with pytest.raises(ImageReadError, match="corrupt"):
+    # fixed: was an ImageReadError, as if a photo were at fault
+    with pytest.raises(ResultsReadError, match=r"results file .*results\.nc.* corrupt") as info:
         Measurement.open(bad)
+    assert not isinstance(info.value, ImageReadError) and isinstance(info.value, OSError)
+
+
+# --- photo series checked before tracking (io.check_series, io.align_series) ---------------
+
+
+def _photos(tmp_path, n=5, camera="cam_a", size=(40, 48)):
+    rng = np.random.default_rng(5)
+    t0 = np.datetime64("2026-02-01T08:00:00", "ms")
+    return [
+        io.write_jpeg(
+            tmp_path / f"p{i}.jpg",
+            rng.integers(0, 256, size, dtype=np.uint8),
+            time=t0 + np.timedelta64(2 * i, "s"),
+            camera=camera,
+        )
+        for i in range(n)
+    ]
+
+
+def test_check_series_flags_each_bad_photo(tmp_path):
+    paths = _photos(tmp_path)
+    data = paths[1].read_bytes()
+    paths[1].write_bytes(data[: len(data) // 2])  # truncated JPEG
+    io.write_jpeg(paths[2], np.zeros((40, 40), np.uint8), time=io.exif_time(paths[2]),
+                  camera="cam_a")  # fmt: skip  # another size
+    io.write_jpeg(paths[3], np.zeros((40, 48), np.uint8), time=io.exif_time(paths[3]),
+                  camera="cam_b")  # fmt: skip  # another camera
+    paths[4].write_bytes(b"")  # empty file
+    checked = io.check_series([*paths, None], camera="cam_a")
+    assert checked.flags == (None, "unreadable", "wrong_size", "wrong_camera", "unreadable",
+                             "missing")  # fmt: skip
+    # decoding a checked series gives the flag, never an exception or a number
+    assert isinstance(checked[0], np.ndarray)
+    for i, flag in enumerate(checked.flags):
+        if flag is not None:
+            assert checked[i] == io.FrameFlag(status=flag, reason=checked[i].reason)
+    # a photo whose pixels turn out corrupt only when decoded is flagged then
+    bad = tmp_path / "late.png"
+    bad.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 100)
+    late = io.ImageSeries(paths=[paths[0], bad], flags=[None, None])
+    assert late[1].status == "unreadable"
+
+
+def test_check_series_refuses_a_bad_first_photo_and_bad_times(tmp_path):
+    paths = _photos(tmp_path)
+    (tmp_path / "junk.jpg").write_bytes(b"x")
+    with pytest.raises(SeriesError, match="frame 0, the reference, is unreadable"):
+        io.check_series([tmp_path / "junk.jpg", *paths])
+    with pytest.raises(SeriesError, match=r"not increasing \(out of order\): p2\.jpg .* p1\.jpg"):
+        io.check_series([paths[0], paths[2], paths[1]])
+    with pytest.raises(SeriesError, match=r"not increasing \(duplicated\)"):
+        io.check_series([paths[0], paths[1], paths[1]])
+    with pytest.raises(ImageReadError, match="cannot read frame 0"):
+        io.check_series([tmp_path / "nope.jpg", paths[0]])
+
+
+def test_align_series_fills_a_photo_missing_from_one_camera(tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a = _photos(tmp_path / "a", camera="a")
+    b = _photos(tmp_path / "b", camera="b")
+    b[2].unlink()
+    series = {c: io.ImageSeries.from_folder(tmp_path / c, camera=c) for c in "ab"}
+    aligned, times = io.align_series(series)
+    assert aligned["a"].paths == tuple(a)
+    assert aligned["b"].paths == (b[0], b[1], None, b[3], b[4])
+    expected = io.exif_time(a[0]) + np.arange(5) * np.timedelta64(2, "s")
+    np.testing.assert_array_equal(times, expected.astype("M8[ns]"))
+    assert io.check_series(aligned["b"]).flags[2] == "missing"
+    b[3].write_bytes(b"junk")  # no EXIF time next to the gap: which frame is it?
+    with pytest.raises(SeriesError, match="photo 2 carries no EXIF time and its frame"):
+        io.align_series({c: io.ImageSeries.from_folder(tmp_path / c, camera=c) for c in "ab"})
+    io.write_jpeg(b[3], np.zeros((40, 48), np.uint8), time=io.exif_time(a[3]), camera="b")
+    a[3].write_bytes(b"junk")  # one free frame between its timed neighbours: that one
+    aligned, _ = io.align_series(
+        {c: io.ImageSeries.from_folder(tmp_path / c, camera=c) for c in "ab"}
+    )
+    assert aligned["a"].paths == tuple(a)
+
+
+def test_radial_strain_is_about_the_cells_axis(truth):
+    """A specimen centred on a cell axis at x = 7, z = -4 mm: the same strains as the
+    centred specimen about x = z = 0 (fixed: radii were taken about x = z = 0)."""
+    mesh = StrainMesh.from_grid(truth, layout="square")
+    centred = mesh.strains(truth, axis="cell")
+    moved = truth.assign(x=truth["x"] + 7.0, z=truth["z"] - 4.0)
+    cell = RefractiveCell(axis_point=(7.0, 50.0, -4.0))
+    about_cell = mesh.strains(moved, axis="cell", cell_axis=cell)
+    assert_allclose(about_cell["eps_r"], centred["eps_r"], rtol=0, atol=1e-12)
+    # the analytic answer: the homogeneous radial strain, 0.5 % extension at t = 10
+    last = about_cell["eps_r"].isel(time=-1).values
+    last = last[np.isfinite(last)]  # elements the face sees
+    assert last.size > 20
+    assert_allclose(last, -0.005, rtol=0, atol=1e-9)
+    per_face = mesh.strains(moved, axis="cell", cell_axis={"front": ((7, 0, -4), (0, 2, 0))})
+    assert_allclose(per_face["eps_r"], centred["eps_r"], rtol=0, atol=1e-12)
+    # about x = z = 0 the off-centre specimen shows a spurious radial strain
+    wrong = mesh.strains(moved, axis="cell")
+    assert float(np.nanmax(np.abs(wrong["eps_r"].isel(time=-1).values + 0.005))) > 1e-4
+    with pytest.raises(ValueError, match="cell_axis has no axis for face"):
+        mesh.strains(moved, cell_axis={"rear": cell})
+    with pytest.raises(ValueError, match="non-zero finite direction"):
+        mesh.strains(moved, cell_axis=((0, 0, 0), (0, 0, 0)))
+
+
+def test_the_pipeline_takes_radii_about_the_faces_cell_axis():
+    from stereotriax.rig import Face, Test
+    from stereotriax.targets import TargetGrid
+
+    cam = PinholeCamera.look_at(eye=(0, 0, 300), target=(0, 0, 0), f_px=1000, size=(64, 64))
+    cam2 = PinholeCamera.look_at(eye=(50, 0, 300), target=(0, 0, 0), f_px=1000, size=(64, 64))
+    cell = RefractiveCell(axis_point=(3.0, 0.0, -2.0), axis_direction=(0.0, 1.0, 0.0))
+    test = Test([Face(name="front", cameras={"a": cam, "b": cam2}, cell=cell)],
+                grid=TargetGrid())  # fmt: skip
+    point, direction = test._cell_axes()["front"]
+    assert_allclose(point, (3.0, 0.0, -2.0), rtol=0, atol=0)
+    assert_allclose(direction, (0.0, 1.0, 0.0), rtol=0, atol=0)
