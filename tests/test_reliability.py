@@ -633,7 +633,7 @@ def test_duplicated_and_out_of_order_exif_times(tmp_path, rng):
     for i, ms in enumerate([0, 1000, 1000, 3000]):
         io.write_jpeg(tmp_path / f"img{i}.jpg", img, time=t0 + np.timedelta64(ms, "ms"))
     series = io.ImageSeries.from_folder(tmp_path)
-    with pytest.raises(ValueError, match=r"not increasing: img1\.jpg .* then img2\.jpg"):
+    with pytest.raises(SeriesError, match=r"\(duplicated\): img1\.jpg .* img2\.jpg"):
         _ = series.times
     for i, ms in enumerate([0, 2000, 1000]):
         io.write_jpeg(tmp_path / f"img{i}.jpg", img, time=t0 + np.timedelta64(ms, "ms"))
