@@ -454,8 +454,10 @@ class Test:
         Parameters
         ----------
         images
-            Frames per camera name: sequences of image paths or 2D greyscale arrays,
-            the same number per camera.
+            Frames per camera name: sequences of image paths (None where a camera has
+            no photo of a frame), :class:`~stereotriax.io.ImageSeries` (e.g. from
+            :func:`~stereotriax.io.align_series`) or 2D greyscale arrays, the same
+            number per camera. Photos are decoded one at a time, as they are tracked.
         times
             ``time`` coordinate (seconds or datetime64); default the frame index.
         first
