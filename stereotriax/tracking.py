@@ -69,7 +69,13 @@ PTV_MODES = ("auto", "always")
 
 
 class _Frames:
-    """Random access to frames given as arrays, image paths or a dask array."""
+    """Random access to frames given as arrays, image paths or a dask array.
+
+    An :class:`~stereotriax.io.ImageSeries` is a sequence of paths decoded on access.
+    An item that is None (no photo) or an :class:`~stereotriax.io.FrameFlag` (a photo
+    a checked series skips) is returned as a FrameFlag: the frame is flagged, not
+    tracked.
+    """
 
     def __init__(self, frames):
         self._dask = type(frames).__module__.split(".")[0] == "dask"
