@@ -15,7 +15,13 @@ Run (the full benchmark, 2000 frames x 8 cameras; a few minutes on one core)::
 
     python benchmarks/long_run.py --frames 2000 --short 500
 
-A quick look: ``python benchmarks/long_run.py --frames 200 --short 50``.
+A quick look: ``python benchmarks/long_run.py --frames 200 --short 50``. With
+``--folder DIR`` the photos are kept there and reused by the next run.
+
+The last line compares the growth of the peaks per added frame with the growth of
+the results per frame and with what a list of decoded frames would add: the peaks
+grow with the results (and their transient copies while the faces are merged and
+the strains computed), not with the frames.
 """
 
 from __future__ import annotations
@@ -168,11 +174,15 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(args.folder or tmp)
         t0 = time.perf_counter()
-        write_series(folder, args.frames, args.size)
-        print(
-            f"wrote {args.frames} frames x 8 cameras of {args.size}x{args.size} px "
-            f"in {time.perf_counter() - t0:.0f} s"
-        )
+        have = len(list((folder / "front_left").glob("*.jpg"))) if folder.is_dir() else 0
+        if have >= args.frames:
+            print(f"using the {have} frames x 8 cameras in {folder}")
+        else:
+            write_series(folder, args.frames, args.size)
+            print(
+                f"wrote {args.frames} frames x 8 cameras of {args.size}x{args.size} px "
+                f"in {time.perf_counter() - t0:.0f} s"
+            )
         rows = []
         for n in (args.short, args.frames):
             cmd = [sys.executable, __file__, "--size", str(args.size), "--chunk",
@@ -191,9 +201,22 @@ def main(argv=None) -> int:
         f"ratio {b['frames'] / a['frames']:.1f}x frames: peak RSS "
         f"{b['peak_rss_mb'] / a['peak_rss_mb']:.2f}x, traced "
         f"{b['peak_traced_mb'] / a['peak_traced_mb']:.2f}x, results "
-        f"{b['results_mb'] / a['results_mb']:.2f}x; traced minus results "
-        f"{a['peak_traced_mb'] - a['results_mb']:.1f} -> "
-        f"{b['peak_traced_mb'] - b['results_mb']:.1f} MB"
+        f"{b['results_mb'] / a['results_mb']:.2f}x"
+    )
+    # growth per added frame (all 8 cameras), against what a list of decoded frames
+    # would add: a frame is size * size bytes per camera (uint8 greyscale)
+    extra = b["frames"] - a["frames"]
+
+    def per_frame(key):
+        return (b[key] - a[key]) * 2**20 / extra / 1024
+
+    decoded = 8 * args.size**2 / 1024
+    print(
+        f"growth per frame: peak traced {per_frame('peak_traced_mb'):.1f} KiB, peak RSS "
+        f"{per_frame('peak_rss_mb'):.1f} KiB, results {per_frame('results_mb'):.1f} KiB; "
+        f"decoded frames would add {decoded:.0f} KiB "
+        f"(traced growth / results growth = "
+        f"{per_frame('peak_traced_mb') / per_frame('results_mb'):.2f})"
     )
     return 0
 
