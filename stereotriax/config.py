@@ -28,7 +28,8 @@ Example (paths are relative to the configuration file)::
     [specimen]                   # optional; needed for global strains and the stiffness
     height = 150.0               # H0, mm (initial height)
     diameter = 75.0              # D0, mm (initial diameter)
-    dot_diameter = 3.0           # mm, optional: the targets' printed diameter (recorded)
+    dot_diameter = 3.0           # mm, optional: the targets' printed diameter; corrects
+                                 # each dot's eccentricity in the first frame (rig.Test)
     mid_height = 75.0            # optional: world y (mm) of mid-height; default the
                                  # middle of the span the targets cover
 
@@ -104,7 +105,7 @@ from pathlib import Path
 import numpy as np
 
 from stereotriax import io
-from stereotriax.errors import ConfigurationError
+from stereotriax.errors import ConfigurationError, StereotriaxError
 
 __all__ = [
     "LOG_UNITS",
@@ -509,7 +510,13 @@ def load_config(path) -> RunConfig:
         except (TypeError, ValueError) as exc:
             raise ConfigurationError(f"{where}: {exc}") from exc
     try:
-        test = Test(faces, grid=grid, tracker=tracker, **test_opts)
+        test = Test(
+            faces,
+            grid=grid,
+            tracker=tracker,
+            dot_diameter=specimen.get("dot_diameter"),
+            **test_opts,
+        )
     except TypeError as exc:
         raise ConfigurationError(f"[test]: {exc}") from exc
     except ValueError as exc:
@@ -566,7 +573,12 @@ def _frame_times(series: dict) -> np.ndarray:
 
 
 def run_config(
-    path, *, workers: int = 1, scheduler: str | None = None, progress: bool = True
+    path,
+    *,
+    workers: int = 1,
+    scheduler: str | None = None,
+    progress: bool = True,
+    restart: bool = False,
 ) -> Path:
     """Run the test a configuration describes and write its results file.
 
@@ -580,6 +592,8 @@ def run_config(
         Address of a dask.distributed scheduler to track on instead.
     progress
         Progress bars.
+    restart
+        Clear the checkpoint folder and measure afresh (``Test.measure(restart=)``).
 
     Returns
     -------
@@ -605,11 +619,31 @@ def run_config(
     if not progress:
         test.tracker = copy.copy(test.tracker)
         test.tracker.progress = False
-    times = _frame_times(rc.series)
-    images = {c: s.paths for c, s in rc.series.items()}
+    series = rc.series
+    lengths = {c: len(s) for c, s in series.items()}
+    unreadable = any(np.isnat(s.times).any() for s in series.values())
+    if len(set(lengths.values())) != 1 or unreadable:
+        # a photo missing from one camera (or unreadable): match the photos by EXIF time,
+        # so that camera gets a flagged gap instead of every later frame shifted by one
+        try:
+            series, stamps = io.align_series(series)
+        except StereotriaxError as exc:
+            raise ConfigurationError(f"the cameras' photos cannot be matched: {exc}") from exc
+        log.warning(
+            "cameras have %s images: matched by EXIF time into %d frames",
+            lengths,
+            len(stamps),
+        )
+        photo_start = stamps[0]
+        times = (stamps - stamps[0]) / np.timedelta64(1, "s")
+    else:
+        photo_start = next(iter(series.values())).times[0]
+        times = _frame_times(series)
+    images = dict(series)
     if int(workers) != workers or workers < 1:
         raise ConfigurationError(f"workers must be an integer >= 1; got {workers!r}")
     kwargs = {"times": times, "stationary": rc.stationary, "checkpoint": rc.checkpoint}
+    kwargs["restart"] = bool(restart)
     if scheduler is not None:
         from dask.distributed import Client
 
@@ -625,7 +659,7 @@ def run_config(
     spec = rc.specimen
     test_log = None
     if rc.log is not None:
-        test_log = read_log(rc.log, photo_start=next(iter(rc.series.values())).times[0])
+        test_log = read_log(rc.log, photo_start=photo_start)
     m = m.analyse(
         test_log=test_log,
         max_gap=None if rc.log is None else rc.log["max_gap"],
@@ -635,9 +669,8 @@ def run_config(
     )
     if "dot_diameter" in spec:
         m.points.attrs["dot_diameter_mm"] = spec["dot_diameter"]
-    start = next(iter(rc.series.values())).times[0]
-    if not np.isnat(start):  # time 0 of the results on the photos' own clock
-        m.points.attrs["photo_start"] = str(start)
+    if not np.isnat(photo_start):  # time 0 of the results on the photos' own clock
+        m.points.attrs["photo_start"] = str(photo_start)
     out = m.to_netcdf(rc.output)
     if rc.report is not None:
         from stereotriax.report import write_report
