@@ -108,7 +108,7 @@ def _write_config(lab, tmp_path, *, specimen=True, log=True, extra=""):
         "[test]\nstationary = [0, 3]\nchunk = 4\n",
     ]
     if specimen:
-        parts.append(f"[specimen]\nheight = {H0}\ndiameter = {D0}\ndot_diameter = 3.0\n")
+        parts.append(f"[specimen]\nheight = {H0}\ndiameter = {D0}\ndot_diameter = 2.5\n")
     if log:
         _write_log(lab, tmp_path / "log.csv")
         parts.append(
@@ -394,3 +394,27 @@ def test_analysis_report_and_export_without_a_log(lab, run, tmp_path):
     assert files == {"points.csv", "element_strains.csv", "global_strains.csv", "stiffness.csv"}
     with pytest.raises(ValueError, match="outside the series"):
         write_report(bare, tmp_path / "r2", frames=[99])
+
+
+def test_a_photo_missing_from_one_camera_is_a_flagged_gap(lab, tmp_path):
+    # one camera missed a trigger: matched by EXIF time, that frame is flagged `missing`
+    # for that camera only, and every later frame stays on its own time
+    import shutil
+
+    from stereotriax.cli import main
+
+    photos = tmp_path / "photos"
+    shutil.copytree(lab["out"] / "photos", photos)
+    lost = sorted((photos / "front_right").iterdir(), key=io.natural_key)[4]
+    lost.unlink()
+    cfg = _write_config(lab, tmp_path, log=False)
+    cfg.write_text(cfg.read_text().replace(str(lab["out"] / "photos"), str(photos)))
+    assert main(["run", str(cfg), "--quiet"]) == 0
+    m = Measurement.open(tmp_path / "out" / "results.nc")
+    flags = STATUS["frame"]
+    right = m.tracks["front_right"]["frame_status"].values
+    assert right[4] == flags.missing and (np.delete(right, 4) == flags.ok).all()
+    assert (m.tracks["front_left"]["frame_status"].values == flags.ok).all()
+    assert_allclose(m.points["time"].values, TIMES, atol=1e-3)
+    finite = np.isfinite(m.points["y"].isel(face=0).values).sum(axis=1)
+    assert finite[4] == 0 and (np.delete(finite, 4) > 150).all()
