@@ -14,7 +14,8 @@ In the same run:
   present: what re-detecting every frame would cost.
 
 Times are best-of CPU times of this single-threaded process (``cv2.setNumThreads(1)``).
-Bar (issue 5): tracking adds at most 0.3x the decode time for the default method.
+Bar (issue 14): tracking adds at most 0.5x the decode time for the default method
+(quintic IC-GN; issue 5's bar was 0.3x for the cubic, now the ``order=3`` option).
 Run: ``python benchmarks/tracking.py [--profile]``.
 """
 
@@ -117,7 +118,7 @@ def main(argv=None):
     for method, kw in (
         ("icgn", {}),
         ("icgn", {"ptv": "always"}),  # the PTV step for every target, every frame
-        ("icgn", {"order": 5}),
+        ("icgn", {"order": 3}),  # the fast option
         ("biquadratic", {}),
     ):
         tr = HybridTracker(method, progress=False, **kw)
@@ -161,8 +162,8 @@ def main(argv=None):
     if t_fb is not None:
         print(f"  {'targets.find_blobs':22s} {t_fb * 1e3:8.1f} {t_fb / t_dec:9.2f}")
     default = rows[0]
-    verdict = "meets" if default[1] <= 0.3 * t_dec else "misses"
-    print(f"\nbar: default method adds {default[1] / t_dec:.2f}x decode ({verdict} the 0.3x bar)")
+    verdict = "meets" if default[1] <= 0.5 * t_dec else "misses"
+    print(f"\nbar: default method adds {default[1] / t_dec:.2f}x decode ({verdict} the 0.5x bar)")
     if args.profile:
         from pyinstrument import Profiler
 

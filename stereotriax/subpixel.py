@@ -440,6 +440,8 @@ def icgn_reference(
     *,
     order: int = 5,
     edge_fraction: float = 0.02,
+    pixels: str = "edge",
+    gradient: str = "central",
 ) -> IcgnReference:
     """Prepare reference subsets for IC-GN from reference windows.
 
@@ -453,24 +455,44 @@ def icgn_reference(
     radius : int
         Half side of the square subset.
     order : {3, 5}
-        B-spline order used for the gradients.
+        B-spline order of the current-image interpolant (and of the gradients with
+        ``gradient="spline"``); the windows need ``order`` pixels of margin.
     edge_fraction : float
         Keep the subset pixels whose gradient magnitude exceeds this fraction of the
         subset's largest and twice the median gradient magnitude (the noise level of
         the flat majority of a dot's subset); the rest (flat interior and background)
         carries no information on position (it adds nothing to ``sum f_x^2``), slows
         the convergence with noise and is dropped.
+    pixels : {"edge", "all"}
+        ``"edge"`` (default): only the pixels ``edge_fraction`` selects; ``"all"``:
+        every pixel of the subset (a plain full-subset IC-GN; measured no more
+        accurate, on real photographs or synthetic dots, and slower).
+    gradient : {"central", "spline"}
+        Reference gradients by central differences of the pixels (default), or the
+        derivative of the B-spline interpolant at the knots. Measured on real
+        photographs of dots moved by exact sub-pixel steps
+        (``benchmarks/subpixel_real.py``), the spline derivative raises the RMS error
+        by about half and the phase-locked bias two- to three-fold; on synthetic
+        dots central differences are also less biased
+        (``benchmarks/subpixel.py``).
 
     Returns
     -------
     IcgnReference
     """
+    if pixels not in ("edge", "all"):
+        raise ValueError(f"pixels must be 'edge' or 'all'; got {pixels!r}")
+    if gradient not in ("central", "spline"):
+        raise ValueError(f"gradient must be 'central' or 'spline'; got {gradient!r}")
     n, h, _ = windows.shape
     c0 = h // 2
     if c0 - radius < order:
         raise ValueError(f"windows of side {h} are too small for a subset radius {radius}")
-    coeffs = prefilter_windows(windows, order)
-    grow, gcol = _spline_gradients(coeffs, order)
+    if gradient == "spline":
+        coeffs = prefilter_windows(windows, order)
+        grow, gcol = _spline_gradients(coeffs, order)
+    else:
+        grow, gcol = np.gradient(np.asarray(windows, np.float64), axis=(1, 2))
     sl = slice(c0 - radius, c0 + radius + 1)
     f = windows[:, sl, sl].reshape(n, -1)
     fy = grow[:, sl, sl].reshape(n, -1)
@@ -492,6 +514,8 @@ def icgn_reference(
     plane[1] = True
     band = ndi.binary_dilation(strong, structure=plane, iterations=_BAND)
     keep &= band.reshape(n, -1)
+    if pixels == "all":
+        keep = np.ones_like(keep)
     kmax = max(int(keep.sum(axis=1).max()), 1)
     idx = np.argsort(~keep, axis=1, kind="stable")[:, :kmax]  # kept pixels first
     take = np.take_along_axis
@@ -1129,6 +1153,22 @@ def _nb_weights(t, order, wv):
 
 
 @_njit_inline
+def _nb_quintic(t):
+    # the six quintic B-spline weights at offsets -2 .. 3 for a fraction t in [0, 1):
+    # the pieces of the kernel at |x| = 2 + t, 1 + t, t, 1 - t, 2 - t, 3 - t (Horner)
+    s = 1.0 - t
+    u = 1.0 + t
+    v = 2.0 - t
+    w1 = (51.0 + u * (75.0 + u * (-210.0 + u * (150.0 + u * (-45.0 + 5.0 * u))))) / 120.0
+    w4 = (51.0 + v * (75.0 + v * (-210.0 + v * (150.0 + v * (-45.0 + 5.0 * v))))) / 120.0
+    t2 = t * t
+    s2 = s * s
+    w2 = (66.0 + t2 * (-60.0 + t2 * (30.0 - 10.0 * t))) / 120.0
+    w3 = (66.0 + s2 * (-60.0 + s2 * (30.0 - 10.0 * s))) / 120.0
+    return s2 * s2 * s / 120.0, w1, w2, w3, w4, t2 * t2 * t / 120.0
+
+
+@_njit_inline
 def _nb_solve6(a, b, x):
     # x = a^-1 b for a (6, 6) system, Gaussian elimination with partial pivoting (a, b
     # are overwritten); no allocation, unlike np.linalg.solve
@@ -1336,6 +1376,47 @@ def _nb_icgn_target(
                 q += uw
                 a3 = c_0 * cfl[q] + c_1 * cfl[q + _U1] + c_2 * cfl[q + _U2] + c_3 * cfl[q + _U3]
                 g = wk * (r_0 * a0 + r_1 * a1 + r_2 * a2 + r_3 * a3)
+                fk = fr_[k]
+                sw += wk
+                sg += g
+                sgg += g * g
+                sfg += fk * g
+                sf += fk
+                q = np.uint64(k) * _U6
+                j0 += g * jr_[q]
+                j1 += g * jr_[q + _U1]
+                j2 += g * jr_[q + _U2]
+                j3 += g * jr_[q + _U3]
+                j4 += g * jr_[q + _U4]
+                j5 += g * jr_[q + _U5]
+        elif order == 5:  # written out too: flat unsigned indices, branch-free weights
+            for k in range(kend):
+                wk = wr_[k]
+                if sparse and wk == 0.0:
+                    continue
+                x = xr_[k]
+                yv = er_[k]
+                rr = r_rel + m10 * x + m11 * yv
+                cc = c_rel + m00 * x + m01 * yv
+                r0 = np.uint64(rr)  # rr, cc >= 2 here: truncation is the floor
+                c0 = np.uint64(cc)
+                t = rr - np.float64(r0)
+                r_0, r_1, r_2, r_3, r_4, r_5 = _nb_quintic(t)
+                t = cc - np.float64(c0)
+                c_0, c_1, c_2, c_3, c_4, c_5 = _nb_quintic(t)
+                q = (r0 - _U2) * uw + c0 - _U2
+                g = 0.0
+                for rw in (r_0, r_1, r_2, r_3, r_4, r_5):
+                    g += rw * (
+                        c_0 * cfl[q]
+                        + c_1 * cfl[q + _U1]
+                        + c_2 * cfl[q + _U2]
+                        + c_3 * cfl[q + _U3]
+                        + c_4 * cfl[q + _U4]
+                        + c_5 * cfl[q + _U5]
+                    )
+                    q += uw
+                g *= wk
                 fk = fr_[k]
                 sw += wk
                 sg += g

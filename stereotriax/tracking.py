@@ -63,6 +63,8 @@ _F = STATUS["frame"]
 METHODS = ("icgn", "biquadratic")
 TEMPLATES = ("reference", "previous", "auto")
 PTV_MODES = ("auto", "always")
+GRADIENTS = ("central", "spline")
+SUBSET_PIXELS = ("edge", "all")
 
 
 # --- frame sources --------------------------------------------------------------------
@@ -237,9 +239,14 @@ class HybridTracker:
         A frame whose median window contrast falls below this fraction of the first
         frame's is untrackable (flash or dark frame) and flagged.
     order : {3, 5}
-        B-spline order of the ``"icgn"`` interpolant: cubic (default) measured
-        |bias| <= 0.0025 px on sharp dots (``benchmarks/subpixel.py``), quintic
-        <= 0.0012 px at about twice the cost.
+        B-spline order of the ``"icgn"`` interpolant. Quintic (default): on real
+        photographs of dots moved by exact sub-pixel steps
+        (``benchmarks/subpixel_real.py``) max |bias| <= 0.001 px and an RMS error
+        within 1.00x of a plain full-subset quintic IC-GN; on synthetic sharp dots
+        |bias| <= 0.0005 px (``benchmarks/subpixel.py``). Cubic: the fast option, about
+        0.7x the per-frame cost (``benchmarks/tracking.py``), with up to 0.003 px of
+        phase-locked bias on real photographs and an RMS error up to 1.6x the
+        reference on dots ~20 px across.
     max_iter : int
         IC-GN iteration limit.
     tol : float
@@ -252,6 +259,14 @@ class HybridTracker:
         instead of three. ``icgn``'s own default stays 1e-4.
     progress : bool
         Show a tqdm progress bar over frames.
+    gradient : {"central", "spline"}
+        Reference gradients of the ``"icgn"`` template: central differences
+        (default) or the derivative of the B-spline interpolant; the latter raises the
+        RMS error on real photographs by about half (``subpixel.icgn_reference``).
+    subset_pixels : {"edge", "all"}
+        ``"edge"`` (default): only the subset pixels near the dot's edge enter the
+        correlation (``subpixel.icgn_reference``); ``"all"``: every pixel of the
+        square subset, measured no more accurate and slower.
     ptv : {"auto", "always"}
         When the PTV estimate (binarised centroid) is computed. ``"always"``: for
         every target in every frame, the paper's hybrid taken literally. ``"auto"``
@@ -278,11 +293,13 @@ class HybridTracker:
         mistrack_tol: float = 0.5,
         neighbours: int = 8,
         min_contrast: float = 0.3,
-        order: int = 3,
+        order: int = 5,
         max_iter: int = 20,
         tol: float = 1e-3,
         progress: bool = True,
         ptv: str = "auto",
+        gradient: str = "central",
+        subset_pixels: str = "edge",
     ):
         self.method = check_choice("method", method, METHODS)
         self.template = check_choice("template", template, TEMPLATES)
@@ -317,6 +334,8 @@ class HybridTracker:
         self.tol = float(tol)
         self.progress = bool(progress)
         self.ptv = check_choice("ptv", ptv, PTV_MODES)
+        self.gradient = check_choice("gradient", gradient, GRADIENTS)
+        self.subset_pixels = check_choice("subset_pixels", subset_pixels, SUBSET_PIXELS)
 
     def __repr__(self) -> str:
         keys = [
@@ -333,6 +352,8 @@ class HybridTracker:
             "tol",
             "progress",
             "ptv",
+            "gradient",
+            "subset_pixels",
         ]
         opts = ", ".join(f"{k}={getattr(self, k)!r}" for k in keys)
         return f"HybridTracker({self.method!r}, {opts})"
@@ -624,7 +645,14 @@ class _Run:
         if cfg.method == "icgn":
             half = self.radius + cfg.order + 3
             win, org, inside = sp.extract_windows(img, center, half)
-            ref = sp.icgn_reference(win, org, self.radius, order=cfg.order)
+            ref = sp.icgn_reference(
+                win,
+                org,
+                self.radius,
+                order=cfg.order,
+                pixels=cfg.subset_pixels,
+                gradient=cfg.gradient,
+            )
             st = ref.status.copy()
             st[~inside] = sp.OUT_OF_WINDOW
             ref = ref._replace(status=st)
