@@ -6,22 +6,33 @@ agree to 1e-11 grey levels) are shifted by known sub-pixel amounts swept over a
 whole pixel in both axes (11 x 11 shifts). For each edge sharpness:
 
 * bias: noise-free pairs, error = estimate - true shift, for every method;
-* scatter: N_REF = 24 noisy references x 11 noisy current images per noise level
-  (the slow peers: the first 12 references, middle noise level only); the
-  standard deviation of (error - noise-free bias at that shift) is compared with
-  the Cramér-Rao bound for two noisy images, ``sqrt(2) sigma / sqrt(sum f_x^2)``,
-  where ``f_x`` is the exact derivative of the pixel-integrated image with respect
-  to the dot position (central difference of the renderer), i.e. computed on the
-  same images and independent of the code under test.
+* scatter: N_PAIRS pairs per noise level, each with its *own* noisy reference and
+  noisy current image (independent Gaussian noise in both, float images), the
+  current one at a shift drawn from the sweep (the slow peers: the first N_PEER
+  pairs, middle noise level only). The standard deviation of (error - noise-free
+  bias at that shift) is compared with the Cramér-Rao bound of the pair: the shift
+  is the difference of two positions, each estimated from one noisy image of a
+  known pattern, ``var >= sigma^2 / I_ref + sigma^2 / I_cur``, with
+  ``I = sum (dI/du)^2`` the Fisher information of the noise-free pixel-integrated
+  image at its own sub-pixel position (central difference of the renderer, not of
+  the code under test), summed over the pixels of the correlation subset (the dot
+  lies wholly inside it: the whole image gives the same sum). The ratio is
+  ``sqrt(mean(err^2) / mean(bound^2))`` over the pairs, printed with its 95 %
+  sampling interval.
 
-Methods: PTV binarised centroid, biquadratic, icgn (cubic B-spline, the tracker's
-default) and icgn_quintic, and
+  An earlier version drew only 24 reference noises, each shared by 11 pairs, so the
+  reference half of the variance was sampled 24 times and std/CRB scattered by
+  +/- 0.15 (0.91-1.18 for the same method); with independent pairs the ratios of
+  the unbiased correlation methods sit at 1.00 within their interval.
+
+Methods: PTV binarised centroid, biquadratic, icgn (quintic B-spline, the tracker's
+default) and icgn_cubic, and
 peers on the same images in the same run: ``trackpy.locate`` (its iterative
 centroid refinement), ``skimage.registration.phase_cross_correlation`` with
 ``upsample_factor=100`` (returns the negative shift), and ``pyidi``'s
 Lucas-Kanade (translation-only, cubic spline) when it is installed.
 
-Run: ``python benchmarks/subpixel.py`` (about a minute on one core).
+Run: ``python benchmarks/subpixel.py`` (a few minutes on one core).
 """
 
 from __future__ import annotations
@@ -40,8 +51,8 @@ R_DOT = 10.0
 SIZE = 64
 CENTER = np.array([31.7, 32.2])  # (row, col) of the reference dot
 BACKGROUND, CONTRAST = 40.0, 160.0
-N_REF = 24
-N_PEER = 12  # references given to the slow peers (trackpy, phase_xcorr, pyidi)
+N_PAIRS = 1210  # independent noisy pairs per noise level (10 per shift of the sweep)
+N_PEER = 132  # pairs given to the slow peers (trackpy, phase_xcorr, pyidi)
 PEERS = ("trackpy", "phase_xcorr", "pyidi_lk")
 
 
@@ -106,7 +117,7 @@ def crop(stack, center, half):
     return win, np.tile([r0, c0], (len(stack), 1)), None
 
 
-def m_icgn(refs, curs, order=3):
+def m_icgn(refs, curs, order=5):
     m = len(refs)
     half = (SIZE - 1) // 2
     rw, ro, _ = crop(refs, C_INT, RADIUS + order + 3)
@@ -121,8 +132,8 @@ def m_icgn(refs, curs, order=3):
     )
 
 
-def m_icgn5(refs, curs):
-    return m_icgn(refs, curs, order=5)
+def m_icgn3(refs, curs):
+    return m_icgn(refs, curs, order=3)
 
 
 def m_trackpy(refs, curs):
@@ -186,15 +197,32 @@ def m_pyidi(refs, curs, groups):
     return out
 
 
-def crb_sum_fx2(blur):
-    """Exact sum of (dI/du)^2 and (dI/dv)^2 of the pixel-integrated dot (noise free)."""
-    h = 1e-3
+def fisher_sums(blur, shift=(0.0, 0.0), h=1e-3):
+    """``(sum f_col^2, sum f_row^2)`` of the noise-free dot at ``CENTER + shift``.
+
+    ``f`` is the derivative of the pixel-integrated image with respect to the dot's
+    position (central difference of the renderer), summed over the correlation
+    subset (half side RADIUS about the reference centre, shifted with the dot).
+    """
+    c = CENTER + np.asarray(shift, float)
+    ci = np.rint(c).astype(int)
+    sl = np.s_[ci[0] - RADIUS : ci[0] + RADIUS + 1, ci[1] - RADIUS : ci[1] + RADIUS + 1]
+    out = []
+    for e in (np.array([0, h]), np.array([h, 0])):
+        ip = render_dots((SIZE, SIZE), [c + e], R_DOT, blur=blur)
+        im = render_dots((SIZE, SIZE), [c - e], R_DOT, blur=blur)
+        out.append(float((((ip - im) / (2 * h))[sl] ** 2).sum()))
+    return out
+
+
+def fisher_sums_whole(blur, h=1e-3):
+    """As :func:`fisher_sums` at zero shift, summed over the whole image."""
     out = []
     for e in (np.array([0, h]), np.array([h, 0])):
         ip = render_dots((SIZE, SIZE), [CENTER + e], R_DOT, blur=blur)
         im = render_dots((SIZE, SIZE), [CENTER - e], R_DOT, blur=blur)
         out.append(float((((ip - im) / (2 * h)) ** 2).sum()))
-    return out  # [sum f_col^2, sum f_row^2]
+    return out
 
 
 def main(argv=None):
@@ -209,7 +237,7 @@ def main(argv=None):
         "ptv": m_ptv,
         "biquadratic": m_biquadratic,
         "icgn": m_icgn,
-        "icgn_quintic": m_icgn5,
+        "icgn_cubic": m_icgn3,
         "trackpy": m_trackpy,
         "phase_xcorr": m_pcc,
     }
@@ -231,9 +259,16 @@ def main(argv=None):
             [render_dots((SIZE, SIZE), [CENTER + s], R_DOT, blur=blur) for s in shifts]
         )
         refs0 = np.broadcast_to(ref0, curs0.shape).copy()
-        sfx, sfy = crb_sum_fx2(blur)
+        fis = np.array([fisher_sums(blur, sh) for sh in shifts])  # (121, 2) (col, row)
+        fis0 = np.array(fisher_sums(blur))
+        sfx, sfy = fis0
+        whole = fisher_sums_whole(blur)
         print(f"\n=== blur {blur} px (dot radius {R_DOT} px, contrast {CONTRAST:g}) ===")
-        print(f"sum f_u^2 = {sfx:.4g}, sum f_v^2 = {sfy:.4g}")
+        print(
+            f"sum f_u^2 = {sfx:.6g}, sum f_v^2 = {sfy:.6g} over the subset "
+            f"(whole image {whole[0]:.6g}, {whole[1]:.6g}); over the sweep's shifts "
+            f"{fis[:, 0].min():.6g} .. {fis[:, 0].max():.6g}"
+        )
         bias = {}
         timing = {}
         for name, fn in methods.items():
@@ -264,43 +299,47 @@ def main(argv=None):
             b = np.nanmax(np.abs(bias[n]), axis=0)
             fails = int(np.isnan(bias[n]).any(axis=1).sum())
             print(f"  {n:12s} u {b[1]:.5f}  v {b[0]:.5f}  failures {fails}")
-        # scatter
-        pick = rng.choice(len(shifts), size=11, replace=False)
+        # scatter: independent noisy pairs, the shift drawn from the sweep
+        idx = np.tile(np.arange(len(shifts)), N_PAIRS // len(shifts) + 1)[:N_PAIRS]
+        rng.shuffle(idx)
         for sigma in args.noises:
-            crb_u = np.sqrt(2) * sigma / np.sqrt(sfx)
-            crb_v = np.sqrt(2) * sigma / np.sqrt(sfy)
-            idx = np.tile(pick, N_REF)
-            refs = np.repeat(ref0[None], N_REF, 0) + rng.normal(0, sigma, (N_REF, SIZE, SIZE))
-            refs = np.repeat(refs, len(pick), axis=0)
+            # per-pair bound: two positions, each from one noisy image of a known pattern
+            bnd2 = sigma**2 * (1 / fis0[None] + 1 / fis[idx])  # (pairs, 2) (u, v)
+            refs = ref0[None] + rng.normal(0, sigma, (len(idx), SIZE, SIZE))
             curs = curs0[idx] + rng.normal(0, sigma, (len(idx), SIZE, SIZE))
-            groups = [np.arange(k * len(pick), (k + 1) * len(pick)) for k in range(N_REF)]
+            crb_u, crb_v = np.sqrt(bnd2.mean(axis=0))
             print(
-                f"\nnoise sigma {sigma} grey levels: CRB (2 images) "
-                f"u {crb_u:.5f} v {crb_v:.5f} px;"
-                f" {len(idx)} pairs"
+                f"\nnoise sigma {sigma} grey levels: CRB (two noisy images) "
+                f"u {crb_u:.5f} v {crb_v:.5f} px; {len(idx)} independent pairs"
             )
-            print("  method        std_u    std_v   std/CRB u  std/CRB v   rms_u    fails  pairs")
+            print(
+                "  method        std_u    std_v   std/CRB u  std/CRB v  (95 % interval)"
+                "   rms_u    fails  pairs"
+            )
             peer_sigma = args.noises[len(args.noises) // 2]
             for n in names:
                 rows = np.arange(len(idx))
-                if n in PEERS:  # slow peers: the middle noise level, first N_PEER refs
+                if n in PEERS:  # slow peers: the middle noise level, first N_PEER pairs
                     if sigma != peer_sigma:
                         continue
-                    rows = rows[: N_PEER * len(pick)]
+                    rows = rows[:N_PEER]
                 if n == "pyidi_lk":
-                    est = m_pyidi(refs[rows], curs[rows], groups[:N_PEER])
+                    est = m_pyidi(refs[rows], curs[rows], [[r] for r in rows])
                 else:
                     est = methods[n](refs[rows], curs[rows])
                 err = est - shifts[idx[rows]] - bias[n][idx[rows]]
                 fails = int(np.isnan(err).any(axis=1).sum())
-                sd = np.nanstd(err, axis=0)
+                good = np.isfinite(err).all(axis=1)
+                sd = np.sqrt(np.mean(err[good] ** 2, axis=0))
+                ratio = sd / np.sqrt(bnd2[rows][good].mean(axis=0))
+                half = 1.96 / np.sqrt(2 * max(good.sum() - 1, 1))
                 rms = np.sqrt(np.nanmean((est - shifts[idx[rows]])[:, 1] ** 2))
                 print(
                     f"  {n:12s} {sd[1]:.5f}  {sd[0]:.5f}  "
-                    f"{sd[1] / crb_u:8.2f}  {sd[0] / crb_v:8.2f}"
-                    f"   {rms:.5f}  {fails:5d}  {len(rows)}"
+                    f"{ratio[1]:8.3f}  {ratio[0]:8.3f}   (+/- {half * ratio.mean():.3f})"
+                    f"    {rms:.5f}  {fails:5d}  {len(rows)}"
                 )
-                summary.append((blur, sigma, n, sd[1] / crb_u, sd[0] / crb_v))
+                summary.append((blur, sigma, n, ratio[1], ratio[0]))
         print(
             "\nnoise-free time per 121 pairs (s): "
             + ", ".join(f"{k} {v:.2f}" for k, v in timing.items())

@@ -20,21 +20,26 @@ scatter about the per-phase bias (SD), the RMS error and the time per target and
 
 Methods:
 
-* ``HybridTracker`` (default), and its options: ``order=5``, ``subset_radius``,
-  ``tol``, ``edge_fraction``...;
+* ``HybridTracker`` (default: quintic, central-difference reference gradients, edge
+  pixels), and its options: ``order=3`` (the fast option), ``gradient="spline"``
+  (``order=3`` with it: the default before issue 14), ``subset_pixels="all"``,
+  ``tol=1e-5``, ``subset_radius=10``;
 * ``biquadratic``: ``HybridTracker("biquadratic")`` (ZNCC + 9-point quadric);
 * ``plain IC-GN``: a reference written here, independent of the package: affine shape
-  function, all pixels of a 21 x 21 subset, ZNSSD, quintic B-spline of the *whole*
-  current image (``scipy.ndimage.spline_filter`` then
-  ``map_coordinates(prefilter=False)``), reference gradients by central differences,
-  iterated to a step below 1e-5 px;
+  function, all pixels of a 21 x 21 subset (larger where the dots are: k = 5 gives
+  dots ~19 px across, 29 x 29), ZNSSD, quintic B-spline of the *whole* current image
+  (``scipy.ndimage.spline_filter`` then ``map_coordinates(prefilter=False)``),
+  reference gradients by central differences, iterated to a step below 1e-5 px;
 * peers on the same images: ``trackpy.locate``, per-dot
   ``skimage.registration.phase_cross_correlation`` (upsampled 100x, 21 x 21 crops),
   and pyidi's Lucas-Kanade run in a separate interpreter (``--pyidi-python``, default
   ``/work/venv-pyidi/bin/python`` when it exists: pyidi pulls ``opencv-python``, which
-  must not share an environment with ``opencv-contrib-python-headless``).
+  must not share an environment with ``opencv-contrib-python-headless``), on the
+  first ``--pyidi-images`` photographs only (slow; its time includes starting that
+  interpreter and compiling its kernels).
 
-Run: ``python benchmarks/subpixel_real.py [--data DIR] [--k 5 8 10] [--images 4]``.
+Run: ``python benchmarks/subpixel_real.py [--data DIR] [--k 5 8 10] [--images 4]``
+(about ten minutes on one core; ``--methods tracker plain`` for the package's own).
 Without the photographs (``../shared/data`` beside the project) it prints
 "skipped: no ../shared/data" and exits 0.
 """
@@ -136,10 +141,13 @@ def make_series(full: np.ndarray, k: int, *, strain: float = 0.0):
     return np.stack(frames), truth
 
 
-def find_dots(frame0: np.ndarray, margin: int):
-    """Dot centres ``(n, 2)`` (row, col) and areas on a binned frame: plain dots only."""
+def find_dots(frame0: np.ndarray):
+    """Dot centres ``(n, 2)`` (row, col) and areas on a binned frame: plain dots only,
+    far enough from the border for every method's windows."""
     ds = find_blobs(np.clip(np.rint(frame0), 0, 255).astype(np.uint8), polarity="dark")
     pts = np.stack([ds.v.values, ds.u.values], axis=1)
+    r_dot = np.sqrt(np.median(ds.area.values) / np.pi)
+    margin = max(2 * REF_RADIUS, int(np.ceil(1.2 * r_dot + 5)) + 12)
     h, w = frame0.shape
     keep = (
         ~ds.ring.values
@@ -364,13 +372,12 @@ def score(est, pts, truth, k):
 def methods_table(args):
     m = {
         "tracker (default)": tracker_method(),
-        "tracker order=5": tracker_method(order=5),
-        "tracker tol=1e-5": tracker_method(tol=1e-5),
-        "tracker grad=spline": tracker_method(gradient="spline"),
+        "tracker order=3": tracker_method(order=3),
+        "tracker o=3 spline": tracker_method(order=3, gradient="spline"),
         "tracker o=5 spline": tracker_method(order=5, gradient="spline"),
         "tracker all pixels": tracker_method(subset_pixels="all"),
+        "tracker tol=1e-5": tracker_method(tol=1e-5),
         "tracker r=10": tracker_method(subset_radius=REF_RADIUS),
-        "tracker r=10 o=5": tracker_method(subset_radius=REF_RADIUS, order=5),
         "biquadratic": tracker_method("biquadratic"),
         "plain IC-GN": plain_icgn,
         "trackpy.locate": trackpy_method,
@@ -397,6 +404,7 @@ def main(argv=None):
         help="interpreter of a separate venv with pyidi",
     )
     ap.add_argument("--no-pyidi", action="store_true")
+    ap.add_argument("--pyidi-images", type=int, default=1, help="photographs given to pyidi")
     args = ap.parse_args(argv)
     if args.no_pyidi:
         args.pyidi_python = None
@@ -415,7 +423,7 @@ def main(argv=None):
     fulls = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE).astype(np.float64) for p in photos]
     t_all = time.perf_counter()
     warm, truth_fn = make_series(fulls[0], args.k[0])
-    wpts, warea = find_dots(warm[0], 2 * REF_RADIUS)
+    wpts, warea = find_dots(warm[0])
     for name, fn in methods.items():  # compile the numba kernels outside the timings
         if name.startswith("tracker") or name == "biquadratic":
             fn(warm[:2], wpts[:4], warea[:4])
@@ -423,16 +431,19 @@ def main(argv=None):
         series_kinds = [("shift", 0.0)] + ([("stretch", args.strain)] if args.strain else [])
         for kind, strain in series_kinds:
             errs = {name: [] for name in methods}
-            times = {name: 0.0 for name in methods}
+            times = dict.fromkeys(methods, 0.0)
             n_targets = 0
-            truths = []
-            for full in fulls:
+
+            n_dots = dict.fromkeys(methods, 0)
+            for i_photo, full in enumerate(fulls):
                 frames, truth_fn = make_series(full, k, strain=strain)
-                pts, area = find_dots(frames[0], 2 * REF_RADIUS)
+                pts, area = find_dots(frames[0])
                 truth = truth_fn(pts)
-                truths.append(truth)
+
                 n_targets += len(pts)
                 for name, fn in methods.items():
+                    if name == "pyidi LK" and i_photo >= args.pyidi_images:
+                        continue  # slow: the first photographs only
                     t0 = time.perf_counter()
                     try:
                         est = fn(frames, pts, area)
@@ -441,6 +452,7 @@ def main(argv=None):
                         est = np.full((len(frames), len(pts), 2), np.nan)
                     times[name] += time.perf_counter() - t0
                     errs[name].append((est, pts, truth))
+                    n_dots[name] += len(pts)
             n_frames = k - 1
             title = f"k = {k}: {kind}" + (f" to {strain:.1%} axial" if strain else "")
             print(f"\n=== {title}; {n_targets} dots x {n_frames} frames, step {1 / k:.3f} px ===")
@@ -457,10 +469,11 @@ def main(argv=None):
             )
             for name, s in scores.items():
                 ratio = s["rms"] / ref["rms"] if ref else np.nan
-                per = times[name] / (n_frames * n_targets) * 1e6
+                per = times[name] / (n_frames * n_dots[name]) * 1e6
                 print(
                     f"  {name:20s} {s['max_bias']:9.5f} {s['sd']:8.5f} {s['rms']:8.5f} "
                     f"{ratio:7.3f} {per:9.1f} {s['fails']:6d}"
+                    + (f"  ({n_dots[name]} dots)" if n_dots[name] != n_targets else "")
                 )
             phases = np.arange(k) / k
             for a, axis in ((1, "u"), (0, "v")):
