@@ -397,9 +397,11 @@ class IcgnReference(NamedTuple):
     fnorm : (n,) float64
         ``sqrt(sum w f^2)``.
     jac : (n, K, 6) float64
-        Steepest-descent images for ``p = (u, u_x, u_y, v, v_x, v_y)``.
+        Steepest-descent images for ``p = (u, u_x, u_y, v, v_x, v_y)`` from the
+        reference gradients (the test functions: the estimate solves ``J^T r = 0``).
     hess : (n, 6, 6) float64
-        Gauss-Newton Hessian ``J^T J``.
+        Gauss-Newton matrix ``J^T J_s`` (not symmetric when the gradients are central
+        differences).
     jsum, jf : (n, 6) float64
         ``sum J`` and ``J^T f`` (constant over the iterations).
     scale : (n, 6) float64
@@ -413,6 +415,12 @@ class IcgnReference(NamedTuple):
         ``sum w f_col^2`` and ``sum w f_row^2``: the Cramer-Rao denominators.
     status : (n,) int8
         ``ok`` or ``flat``.
+    jac_s : (n, K, 6) float64
+        Steepest-descent images from the derivative of the B-spline interpolant (the
+        sensitivity of the interpolated image to the warp; ``jac`` itself with
+        ``gradient="spline"``).
+    jsum_s : (n, 6) float64
+        ``sum J_s``.
     """
 
     center: np.ndarray
@@ -431,6 +439,8 @@ class IcgnReference(NamedTuple):
     sum_fx2: np.ndarray
     sum_fy2: np.ndarray
     status: np.ndarray
+    jac_s: np.ndarray
+    jsum_s: np.ndarray
 
 
 def icgn_reference(
@@ -488,15 +498,18 @@ def icgn_reference(
     c0 = h // 2
     if c0 - radius < order:
         raise ValueError(f"windows of side {h} are too small for a subset radius {radius}")
+    coeffs = prefilter_windows(windows, order)
+    srow, scol = _spline_gradients(coeffs, order)
     if gradient == "spline":
-        coeffs = prefilter_windows(windows, order)
-        grow, gcol = _spline_gradients(coeffs, order)
+        grow, gcol = srow, scol
     else:
         grow, gcol = np.gradient(np.asarray(windows, np.float64), axis=(1, 2))
     sl = slice(c0 - radius, c0 + radius + 1)
     f = windows[:, sl, sl].reshape(n, -1)
     fy = grow[:, sl, sl].reshape(n, -1)
     fx = gcol[:, sl, sl].reshape(n, -1)
+    sy = srow[:, sl, sl].reshape(n, -1)
+    sx = scol[:, sl, sl].reshape(n, -1)
     eta, xi = (
         g.ravel().astype(np.float64) for g in np.mgrid[-radius : radius + 1, -radius : radius + 1]
     )
@@ -521,6 +534,7 @@ def icgn_reference(
     take = np.take_along_axis
     w = take(keep, idx, 1).astype(np.float64)
     f, fx, fy = take(f, idx, 1), take(fx, idx, 1), take(fy, idx, 1)
+    sx, sy = take(sx, idx, 1), take(sy, idx, 1)
     xi, eta = xi[idx], eta[idx]
     sw = w.sum(axis=1)
     fm = (w * f).sum(axis=1) / np.maximum(sw, 1)
@@ -528,7 +542,16 @@ def icgn_reference(
     fnorm = np.sqrt((f**2).sum(axis=1))
     fx, fy = fx * w, fy * w
     jac = np.stack([fx, fx * xi, fx * eta, fy, fy * xi, fy * eta], axis=2)
-    hess = np.einsum("nki,nkj->nij", jac, jac)
+    if gradient == "spline":
+        jac_s = jac
+    else:
+        sx, sy = sx * w, sy * w
+        jac_s = np.stack([sx, sx * xi, sx * eta, sy, sy * xi, sy * eta], axis=2)
+    # the test functions (jac) fix the estimate, jac^T r = 0; the sensitivity of the
+    # interpolant (jac_s) gives the Gauss-Newton matrix, so that the iterations converge
+    # quadratically whatever the test functions
+    hess = np.einsum("nki,nkj->nij", jac, jac_s)
+    hsym = np.einsum("nki,nkj->nij", jac, jac)
     # Pseudo-inverse in parameters scaled to pixels at the subset edge
     # (u, r u_x, r u_y, v, r v_x, r v_y): the rotation of a round dot is unobservable
     # (a null direction of H), and an ordinary inverse lets it drift without end.
@@ -536,7 +559,7 @@ def icgn_reference(
     rad = np.maximum(rad, 1.0)
     scale = np.ones((n, 6))
     scale[:, [1, 2, 4, 5]] = rad[:, None]
-    hs = hess / (scale[:, :, None] * scale[:, None, :])
+    hs = hsym / (scale[:, :, None] * scale[:, None, :])
     evals, basis = np.linalg.eigh(hs)
     top = evals[:, -1:]
     kept = evals > _RANK_TOL * top
@@ -564,6 +587,8 @@ def icgn_reference(
         (fx**2).sum(1),
         (fy**2).sum(1),
         status,
+        jac_s,
+        jac_s.sum(1),
     )
 
 
@@ -745,7 +770,8 @@ def icgn(
             ginv = (
                 np.stack([np.stack([sw, -sg], 1), np.stack([-sg, sgg], 1)], 1) / det[:, None, None]
             )
-        hp = ref.hess[idx] - np.einsum("nia,nab,njb->nij", jg, ginv, jg)
+        js = np.stack([np.einsum("nk,nkj->nj", g, ref.jac_s[idx]), ref.jsum_s[idx]], axis=2)
+        hp = ref.hess[idx] - np.einsum("nia,nab,njb->nij", jg, ginv, js)
         bp = ref.jf[idx] - np.einsum("nia,nab,nb->ni", jg, ginv, gtf)
         dp = -_solve_truncated(hp, bp, ref.scale[idx], ref.basis[idx], ref.keep[idx])
         m = _warp_matrix(pa) @ np.linalg.inv(_warp_matrix(dp))
@@ -779,6 +805,8 @@ def _kernel_ref_args(ref, rel, p, todo, order, max_iter, tol, status, zncc, n_it
         f64(ref.hess),
         f64(ref.jsum),
         f64(ref.jf),
+        f64(ref.jac_s),
+        f64(ref.jsum_s),
         f64(ref.scale),
         f64(ref.basis),
         f64(ref.keep),
@@ -1236,6 +1264,8 @@ def _nb_icgn_target(
     hess,
     jsum,
     jf,
+    jac_s,
+    jsum_s,
     scale,
     basis,
     keep,
@@ -1249,6 +1279,7 @@ def _nb_icgn_target(
     wr,
     wc,
     jg,
+    jgs,
     hp,
     bp,
     bs,
@@ -1295,6 +1326,7 @@ def _nb_icgn_target(
     wr_ = wt[i]
     fr_ = f[i]
     jr_ = jac[i].reshape(kk * 6)
+    js_ = jac_s[i].reshape(kk * 6)
     for it in range(max_iter):
         m00 = 1.0 + p[i, 1]
         m01 = p[i, 2]
@@ -1339,6 +1371,12 @@ def _nb_icgn_target(
         j3 = 0.0
         j4 = 0.0
         j5 = 0.0
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        s3 = 0.0
+        s4 = 0.0
+        s5 = 0.0
         if order == 3:  # written out: the cubic B-spline is the default
             # flat, unsigned indices: no negative-index wraparound in the hot loop
             for k in range(kend):
@@ -1389,6 +1427,12 @@ def _nb_icgn_target(
                 j3 += g * jr_[q + _U3]
                 j4 += g * jr_[q + _U4]
                 j5 += g * jr_[q + _U5]
+                s0 += g * js_[q]
+                s1 += g * js_[q + _U1]
+                s2 += g * js_[q + _U2]
+                s3 += g * js_[q + _U3]
+                s4 += g * js_[q + _U4]
+                s5 += g * js_[q + _U5]
         elif order == 5:  # written out too: flat unsigned indices, branch-free weights
             for k in range(kend):
                 wk = wr_[k]
@@ -1430,6 +1474,12 @@ def _nb_icgn_target(
                 j3 += g * jr_[q + _U3]
                 j4 += g * jr_[q + _U4]
                 j5 += g * jr_[q + _U5]
+                s0 += g * js_[q]
+                s1 += g * js_[q + _U1]
+                s2 += g * js_[q + _U2]
+                s3 += g * js_[q + _U3]
+                s4 += g * js_[q + _U4]
+                s5 += g * js_[q + _U5]
         else:
             for k in range(kend):
                 wk = wt[i, k]
@@ -1452,12 +1502,24 @@ def _nb_icgn_target(
                 j3 += g * jac[i, k, 3]
                 j4 += g * jac[i, k, 4]
                 j5 += g * jac[i, k, 5]
+                s0 += g * jac_s[i, k, 0]
+                s1 += g * jac_s[i, k, 1]
+                s2 += g * jac_s[i, k, 2]
+                s3 += g * jac_s[i, k, 3]
+                s4 += g * jac_s[i, k, 4]
+                s5 += g * jac_s[i, k, 5]
         jg[0] = j0
         jg[1] = j1
         jg[2] = j2
         jg[3] = j3
         jg[4] = j4
         jg[5] = j5
+        jgs[0] = s0
+        jgs[1] = s1
+        jgs[2] = s2
+        jgs[3] = s3
+        jgs[4] = s4
+        jgs[5] = s5
         gn2 = sgg - sg * sg / sw
         if not gn2 > 1e-18:
             status[i] = FLAT
@@ -1473,7 +1535,7 @@ def _nb_icgn_target(
             ta = i00 * ga + i01 * sa
             ua = i01 * ga + i11 * sa
             for b in range(6):
-                hp[a, b] = hess[i, a, b] - (ta * jg[b] + ua * jsum[i, b])
+                hp[a, b] = hess[i, a, b] - (ta * jgs[b] + ua * jsum_s[i, b])
             bp[a] = jf[i, a] - (ta * sfg + ua * sf)
         # truncated solve in the scaled eigenbasis of the reference Hessian:
         # hr = Bs^T hp Bs, br = Bs^T bp with Bs = diag(1 / scale) basis
@@ -1556,6 +1618,8 @@ def _nb_icgn_loop(
     hess,
     jsum,
     jf,
+    jac_s,
+    jsum_s,
     scale,
     basis,
     keep,
@@ -1572,6 +1636,7 @@ def _nb_icgn_loop(
     wr = np.empty(order + 1)
     wc = np.empty(order + 1)
     jg = np.empty(6)
+    jgs = np.empty(6)
     hp = np.empty((6, 6))
     bp = np.empty(6)
     bs = np.empty((6, 6))
@@ -1595,6 +1660,8 @@ def _nb_icgn_loop(
                 hess,
                 jsum,
                 jf,
+                jac_s,
+                jsum_s,
                 scale,
                 basis,
                 keep,
@@ -1608,6 +1675,7 @@ def _nb_icgn_loop(
                 wr,
                 wc,
                 jg,
+                jgs,
                 hp,
                 bp,
                 bs,
@@ -1635,6 +1703,8 @@ def _nb_icgn_image(
     hess,
     jsum,
     jf,
+    jac_s,
+    jsum_s,
     scale,
     basis,
     keep,
@@ -1656,6 +1726,7 @@ def _nb_icgn_image(
     wr = np.empty(order + 1)
     wc = np.empty(order + 1)
     jg = np.empty(6)
+    jgs = np.empty(6)
     hp = np.empty((6, 6))
     bp = np.empty(6)
     bs = np.empty((6, 6))
@@ -1700,6 +1771,8 @@ def _nb_icgn_image(
                 hess,
                 jsum,
                 jf,
+                jac_s,
+                jsum_s,
                 scale,
                 basis,
                 keep,
@@ -1713,6 +1786,7 @@ def _nb_icgn_image(
                 wr,
                 wc,
                 jg,
+                jgs,
                 hp,
                 bp,
                 bs,

@@ -199,7 +199,7 @@ def _merge(old: sp.IcgnReference, new: sp.IcgnReference, sel) -> sp.IcgnReferenc
 
     fields = []
     for name, a, b in zip(old._fields, old, new, strict=True):
-        if name in ("xi", "eta", "weight", "f", "jac"):
+        if name in ("xi", "eta", "weight", "f", "jac", "jac_s"):
             a, b = pad(a), pad(b)
         a = a.copy()
         a[sel] = b
@@ -237,7 +237,11 @@ class HybridTracker:
         ``k`` nearest neighbours for the consistency check.
     min_contrast : float
         A frame whose median window contrast falls below this fraction of the first
-        frame's is untrackable (flash or dark frame) and flagged.
+        frame's is untrackable (flash or dark frame) and flagged; a target whose window
+        contrast falls below this fraction of its own in the first frame is not
+        measured in that frame (its match is rejected). Each target is judged against
+        itself: coloured reference dots, of a fraction of a black dot's grey-level
+        contrast, are measured like the others.
     order : {3, 5}
         B-spline order of the ``"icgn"`` interpolant. Quintic (default): on real
         photographs of dots moved by exact sub-pixel steps
@@ -694,6 +698,12 @@ class _Run:
         )
         self.level0 = float(np.median(win.mean(axis=(1, 2))[inside])) if inside.any() else 0.0
         self._set_templates(img, self.pos, np.arange(n))
+        # each target's own contrast in the windows it will be measured in: a coloured
+        # dot has a fraction of a black dot's grey-level contrast, and must be judged
+        # against itself, not against the frame's median
+        org, _ = sp.window_origins(img.shape, np.rint(self.pos).astype(int), self._window_half())
+        lo, hi, _ = sp.window_stats(img, org, self._window_half())
+        self.contrast_t0 = hi - lo
         ok = self._template_ok() & inside
         self.visible = ok
         status = np.where(ok, _T.tracked, _T.out_of_view).astype(np.int8)
@@ -805,7 +815,7 @@ class _Run:
         ok = (st == sp.OK) & inside & (zncc >= cfg.min_zncc)
         # the hybrid search range: correlation only +/- search around the estimate
         ok &= np.abs(pos - startp).max(axis=1) <= cfg.search + 0.5
-        ok &= contrast >= cfg.min_contrast * self.contrast0
+        ok &= contrast >= cfg.min_contrast * self.contrast_t0[sel]
         pos[~ok] = np.nan
         # PTV on demand: a target correlated without its PTV estimate must match well,
         # else it is measured again the full way (PTV estimate, then correlation)
