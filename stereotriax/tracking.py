@@ -642,9 +642,12 @@ class _Run:
 
     # -- templates -------------------------------------------------------------------
 
-    def _set_templates(self, img, pos, sel):
-        """(Re)build the templates of targets ``sel`` from ``img`` at ``pos[sel]``."""
+    def _set_templates(self, img, pos, sel, t=0):
+        """(Re)build the templates of targets ``sel`` from frame ``t`` at ``pos[sel]``."""
         cfg = self.cfg
+        if not hasattr(self, "t_template"):
+            self.t_template = np.zeros(self.n, np.int64)
+        self.t_template[sel] = t
         center = np.rint(pos[sel]).astype(np.int64)
         if cfg.method == "icgn":
             half = self.radius + cfg.order + 3
@@ -829,6 +832,32 @@ class _Run:
                 mine[again] = theirs
         return pos, zncc, ok, inside, aff, contrast, mean
 
+    def _shape_from_neighbours(self):
+        """Start the affine shape of frame-0 templates from the neighbours' motion.
+
+        The Gauss-Newton steps leave out the warp directions that a dot's template
+        does not determine (the rotation of a round dot, and for a small or
+        low-contrast dot one more deformation direction whose information is below
+        the rank tolerance): those keep their start value. Started from the last
+        frame's warp they would stay at zero as the specimen deforms, and at large
+        strain the mismatched shape drags the correlation down until the match fails
+        (seen on the coloured reference dots beyond 15 % axial strain). The local
+        affine fit of the good neighbours' displacements since frame 0 gives the
+        surface's displacement gradient around each target: the start of all four
+        shape parameters, of which the data then refine those they determine.
+        """
+        tmpl0 = self.t_template == 0
+        good = self.visible & np.isfinite(self.pos).all(axis=1)
+        good &= getattr(self, "trusted", good) & tmpl0
+        if good.sum() < 3:
+            return
+        disp = np.where(good[:, None], self.pos - self.pos0, 0.0)
+        coef, valid = _neighbour_affine(self.pos0, disp, good, self.nbr)
+        grad = coef[:, 1:, :]  # d(dv, du) / d(row, col)
+        nb = np.stack([grad[:, 1, 1], grad[:, 0, 1], grad[:, 1, 0], grad[:, 0, 0]], axis=1)
+        use = tmpl0 & valid & np.isfinite(nb).all(axis=1)
+        self.affine[use] = nb[use]
+
     def _needs_ptv(self, gap, reseeded):
         """Targets that get a PTV estimate before the correlation, ``(n,) bool``.
 
@@ -858,6 +887,8 @@ class _Run:
         # neighbours could vouch for: the labelled seeds stand in for that check once
         reseeded = getattr(self, "reseeded", False)
         self.reseeded = False
+        if cfg.method == "icgn" and self.nbr is not None and not reseeded:
+            self._shape_from_neighbours()
         pos, zncc, ok, inside, aff, contrast, mean = self._measure(
             img, pred, allx, ptv=self._needs_ptv(gap[:, 0], reseeded)
         )
@@ -932,7 +963,7 @@ class _Run:
         else:
             upd = np.empty(0, np.int64)
         if upd.size:
-            self._set_templates(img, self.pos, upd)
+            self._set_templates(img, self.pos, upd, t)
             bad_t = upd[~self._template_ok()[upd]]
             if bad_t.size:  # keep tracking, template could not be rebuilt there
                 log.info("frame %d: %d templates could not be rebuilt", t, bad_t.size)

@@ -480,3 +480,166 @@ def test_compiled_and_numpy_paths_track_the_same(grid, rng, monkeypatch, ptv):
     assert_allclose(compiled.u.values, fallback.u.values, rtol=0, atol=1e-9)
     assert_allclose(compiled.v.values, fallback.v.values, rtol=0, atol=1e-9)
     assert_allclose(compiled.zncc.values, fallback.zncc.values, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize(("order", "bar"), [(3, 0.002), (5, 0.0005)])
+def test_sub_pixel_bias_cubic_and_quintic(grid, order, bar):
+    # sharp dots (erf edge of 0.6 px) moved by 0.1 px steps over a whole pixel, noise
+    # free: every error is bias. Measured 0.0013 px (cubic) and 0.0003 px (quintic);
+    # with the spline-derivative reference gradients 0.0021 and 0.0007 px
+    pos, rows, cols, _ = grid
+    steps = np.linspace(0.0, 1.0, 11)
+    move = steps[:, None] * np.array([0.7, 1.0])  # (row, col)
+    frames = np.stack([render(pos + d, blur=0.6) for d in move])
+    ds = HybridTracker(order=order, progress=False).track(frames, start_ds(pos, rows, cols))
+    assert (ds.status.values == T.tracked).all()
+    truth = pos[None] + move[:, None]
+    eu, ev = errors(ds, truth)
+    bias = np.stack([eu.mean(axis=1), ev.mean(axis=1)])
+    assert np.abs(bias).max() <= bar
+    assert max(np.abs(eu).max(), np.abs(ev).max()) <= 1.5 * bar
+
+
+def _bin(full, k, offset, shape):
+    h, w = shape
+    return full[offset : offset + h * k, offset : offset + w * k].reshape(h, k, w, k).mean((1, 3))
+
+
+def _plain_icgn(frames, pts, radius=10, tol=1e-5):
+    """A textbook IC-GN written apart from the package: affine warp, ZNSSD, every pixel
+    of a square subset, central-difference reference gradients, a quintic B-spline of
+    the whole current image (scipy), iterated to a step below ``tol``."""
+    from scipy import ndimage as ndi
+
+    ref = frames[0]
+    gy, gx = np.gradient(ref)
+    c = np.rint(pts).astype(int)
+    d = pts - c
+    eta, xi = (g.ravel() for g in np.mgrid[-radius : radius + 1, -radius : radius + 1])
+    rr, cc = c[:, :1] + eta, c[:, 1:] + xi
+    f = ref[rr, cc]
+    fz = f - f.mean(1, keepdims=True)
+    df = np.sqrt((fz**2).sum(1, keepdims=True))
+    fx, fy = gx[rr, cc], gy[rr, cc]
+    jac = np.stack([fx, fx * xi, fx * eta, fy, fy * xi, fy * eta], axis=2)
+    hinv = np.linalg.inv(np.einsum("nki,nkj->nij", jac, jac))
+    out = [pts]
+    p = np.zeros((len(pts), 6))
+    for img in frames[1:]:
+        coef = ndi.spline_filter(img, order=5)
+        for _ in range(100):
+            col = c[:, 1:] + xi + p[:, :1] + p[:, 1:2] * xi + p[:, 2:3] * eta
+            row = c[:, :1] + eta + p[:, 3:4] + p[:, 4:5] * xi + p[:, 5:6] * eta
+            g = ndi.map_coordinates(coef, [row, col], order=5, prefilter=False, mode="mirror")
+            gz = g - g.mean(1, keepdims=True)
+            res = fz - df / np.sqrt((gz**2).sum(1, keepdims=True)) * gz
+            dp = -np.einsum("nij,nkj,nk->ni", hinv, jac, res)
+            m = np.zeros((len(p), 3, 3))
+            for k, q in enumerate((p, dp)):
+                a = np.zeros((len(p), 3, 3))
+                a[:, 0] = np.stack([1 + q[:, 1], q[:, 2], q[:, 0]], 1)
+                a[:, 1] = np.stack([q[:, 4], 1 + q[:, 5], q[:, 3]], 1)
+                a[:, 2, 2] = 1
+                m = a if k == 0 else m @ np.linalg.inv(a)
+            p = np.stack([m[:, 0, 2], m[:, 0, 0] - 1, m[:, 0, 1], m[:, 1, 2], m[:, 1, 0]], 1)
+            p = np.concatenate([p, m[:, 1, 1:2] - 1], axis=1)
+            if np.abs(dp[:, [0, 3]]).max() < tol and radius * np.abs(dp).max() < 10 * tol:
+                break
+        u = p[:, 0] + p[:, 1] * d[:, 1] + p[:, 2] * d[:, 0]
+        v = p[:, 3] + p[:, 4] * d[:, 1] + p[:, 5] * d[:, 0]
+        out.append(pts + np.stack([v, u], 1))
+    return np.stack(out)
+
+
+@pytest.mark.realdata
+def test_real_photograph_sub_pixel_bias_and_rms_at_the_reference(shared_data):
+    # a real photograph (DICe's dot plate) shifted by whole pixels and binned 8 x 8:
+    # exact steps of 1/8 px with real optics, sensor and dot edges
+    from stereotriax.targets import find_blobs
+
+    photo = shared_data / "dice-dot-plate" / "CalB-sys2-0001_0.jpeg"
+    full = cv2.imread(str(photo), cv2.IMREAD_GRAYSCALE).astype(np.float64)
+    k = 8
+    shape = ((full.shape[0] - 2 * k) // k, (full.shape[1] - 2 * k) // k)
+    frames = np.stack([_bin(full, k, k - s, shape) for s in range(k)])
+    blobs = find_blobs(np.rint(frames[0]).astype(np.uint8), polarity="dark")
+    pts = np.stack([blobs.v.values, blobs.u.values], 1)
+    inner = ~blobs.ring.values & (
+        np.abs(pts - np.array(shape) / 2) < np.array(shape) / 2 - 30
+    ).all(1)
+    pts, area = pts[inner][:30], blobs.area.values[inner][:30]
+    assert len(pts) >= 20
+    truth = pts[None] + (np.arange(k) / k)[:, None, None]
+    start = xr.Dataset(
+        {"u": ("target", pts[:, 1]), "v": ("target", pts[:, 0]), "area": ("target", area)}
+    )
+    ds = HybridTracker(progress=False).track(frames, start)
+    assert (ds.status.values == T.tracked).all()
+    est = np.stack([ds.v.values, ds.u.values], axis=2)
+    err = (est - truth)[1:]
+    ref_err = (_plain_icgn(frames, pts) - truth)[1:]
+    bias = np.abs(err.mean(axis=1)).max()
+    rms, ref_rms = np.sqrt((err**2).mean()), np.sqrt((ref_err**2).mean())
+    # the issue's bars: |bias| <= 0.003 px, RMS within 1.05x of the plain reference
+    # (measured on these 30 dots: 0.0004 px, 0.81x; the old default, cubic with spline
+    # reference gradients: 0.0041 px, 1.46x)
+    assert bias <= 0.003
+    assert rms <= 1.05 * ref_rms
+
+
+def test_every_target_to_fifteen_percent_strain_rendered_through_the_cell():
+    # an independent renderer (stereotriax.synthetic: dots on the membrane through the
+    # water-filled cell, camera noise, JPEG) at 1/4 scale, homogeneous strain to 15 %
+    # axial, er = -ea/2, reference templates: every visible target, the low-contrast
+    # coloured reference dots included, is measured in every frame
+    import importlib
+
+    from scipy.spatial import cKDTree
+
+    from stereotriax import synthetic
+    from stereotriax.synthetic.noise import CameraNoise
+    from stereotriax.targets import TargetGrid
+
+    render_mod = importlib.import_module("stereotriax.synthetic.render")
+    rig_mod = importlib.import_module("stereotriax.synthetic.rig")
+    specimen = synthetic.Specimen()
+    rig = rig_mod.paper_rig(scale=0.25, faces=("front",))
+    eps = np.array([0.0, 0.02, 0.04, 0.06, 0.08, 0.10, 0.12, 0.14, 0.15])
+    times = 60.0 * np.arange(eps.size)
+    strain = synthetic.HomogeneousStrain(
+        eps_a=synthetic.TimeSeries(times, eps), eps_r=synthetic.TimeSeries(times, -0.5 * eps)
+    )
+    series = render_mod.render_series(
+        rig,
+        specimen,
+        strain,
+        times,
+        rng=np.random.default_rng(3),
+        noise=CameraNoise(),
+        cameras=["front_left"],
+    )
+    rgb = series.frames["front_left"]
+    grey = np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in rgb])
+    grid = TargetGrid(layout=specimen.grid, row_colour="red", column_colour="green")
+    start = grid.detect(rgb[0])
+    tu = series.truth.u.sel(camera="front_left").values
+    tv = series.truth.v.sel(camera="front_left").values
+    seen = np.isfinite(tu[0])
+    dist, j = cKDTree(np.stack([tu[0][seen], tv[0][seen]], 1)).query(
+        np.stack([start.u.values, start.v.values], 1)
+    )
+    mine = np.flatnonzero(dist < 1.0)  # detected targets with a visible true dot
+    start = start.isel(target=mine)
+    tid = np.flatnonzero(seen)[j[mine]]
+    coloured = start.kind.values != 0
+    assert len(mine) > 150 and coloured.sum() >= 10
+    ds = HybridTracker(progress=False).track(grey, start)
+    visible = np.isfinite(tu[:, tid])
+    measured = np.isin(ds.status.values, (T.tracked, T.corrected))
+    assert measured[visible].all(), np.argwhere(visible & ~measured)
+    # and measured well: displacement from frame 0 against the truth's, in pixels
+    # (the truth is the image of each dot's centre, so the growing offset between a
+    # deformed dot's centroid and its centre is part of this error; measured 0.024)
+    du = (ds.u.values - ds.u.values[:1]) - (tu[:, tid] - tu[:1, tid])
+    dv = (ds.v.values - ds.v.values[:1]) - (tv[:, tid] - tv[:1, tid])
+    assert np.sqrt(np.mean(du[-1] ** 2 + dv[-1] ** 2)) < 0.05
