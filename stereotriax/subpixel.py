@@ -415,9 +415,10 @@ class IcgnReference(NamedTuple):
         ``sum w f_col^2`` and ``sum w f_row^2``: the Cramer-Rao denominators.
     status : (n,) int8
         ``ok`` or ``flat``.
-    jac_s : (n, K, 6) float64
-        Steepest-descent images from the derivative of the B-spline interpolant (the
-        sensitivity of the interpolated image to the warp; ``jac`` itself with
+    sgrad : (n, K, 2) float64
+        ``(f_col, f_row)`` from the derivative of the B-spline interpolant, weighted:
+        the steepest-descent images ``J_s`` built from them are the sensitivity of the
+        interpolated image to the warp (the same as ``jac`` with
         ``gradient="spline"``).
     jsum_s : (n, 6) float64
         ``sum J_s``.
@@ -439,7 +440,7 @@ class IcgnReference(NamedTuple):
     sum_fx2: np.ndarray
     sum_fy2: np.ndarray
     status: np.ndarray
-    jac_s: np.ndarray
+    sgrad: np.ndarray
     jsum_s: np.ndarray
 
 
@@ -543,10 +544,10 @@ def icgn_reference(
     fx, fy = fx * w, fy * w
     jac = np.stack([fx, fx * xi, fx * eta, fy, fy * xi, fy * eta], axis=2)
     if gradient == "spline":
-        jac_s = jac
+        sx, sy = fx, fy
     else:
         sx, sy = sx * w, sy * w
-        jac_s = np.stack([sx, sx * xi, sx * eta, sy, sy * xi, sy * eta], axis=2)
+    jac_s = np.stack([sx, sx * xi, sx * eta, sy, sy * xi, sy * eta], axis=2)
     # the test functions (jac) fix the estimate, jac^T r = 0; the sensitivity of the
     # interpolant (jac_s) gives the Gauss-Newton matrix, so that the iterations converge
     # quadratically whatever the test functions
@@ -587,7 +588,7 @@ def icgn_reference(
         (fx**2).sum(1),
         (fy**2).sum(1),
         status,
-        jac_s,
+        np.stack([sx, sy], axis=2),
         jac_s.sum(1),
     )
 
@@ -770,7 +771,14 @@ def icgn(
             ginv = (
                 np.stack([np.stack([sw, -sg], 1), np.stack([-sg, sgg], 1)], 1) / det[:, None, None]
             )
-        js = np.stack([np.einsum("nk,nkj->nj", g, ref.jac_s[idx]), ref.jsum_s[idx]], axis=2)
+        gs = g[..., None] * ref.sgrad[idx]  # (m, K, 2)
+        gjs = np.concatenate(
+            [gs[..., :1], gs[..., :1] * xi[..., None], gs[..., :1] * eta[..., None]], axis=2
+        ).sum(1)
+        gjt = np.concatenate(
+            [gs[..., 1:], gs[..., 1:] * xi[..., None], gs[..., 1:] * eta[..., None]], axis=2
+        ).sum(1)
+        js = np.stack([np.concatenate([gjs, gjt], axis=1), ref.jsum_s[idx]], axis=2)
         hp = ref.hess[idx] - np.einsum("nia,nab,njb->nij", jg, ginv, js)
         bp = ref.jf[idx] - np.einsum("nia,nab,nb->ni", jg, ginv, gtf)
         dp = -_solve_truncated(hp, bp, ref.scale[idx], ref.basis[idx], ref.keep[idx])
@@ -805,7 +813,7 @@ def _kernel_ref_args(ref, rel, p, todo, order, max_iter, tol, status, zncc, n_it
         f64(ref.hess),
         f64(ref.jsum),
         f64(ref.jf),
-        f64(ref.jac_s),
+        f64(ref.sgrad),
         f64(ref.jsum_s),
         f64(ref.scale),
         f64(ref.basis),
@@ -1264,7 +1272,7 @@ def _nb_icgn_target(
     hess,
     jsum,
     jf,
-    jac_s,
+    sgrad,
     jsum_s,
     scale,
     basis,
@@ -1326,7 +1334,7 @@ def _nb_icgn_target(
     wr_ = wt[i]
     fr_ = f[i]
     jr_ = jac[i].reshape(kk * 6)
-    js_ = jac_s[i].reshape(kk * 6)
+    sg_ = sgrad[i].reshape(kk * 2)
     for it in range(max_iter):
         m00 = 1.0 + p[i, 1]
         m01 = p[i, 2]
@@ -1427,12 +1435,15 @@ def _nb_icgn_target(
                 j3 += g * jr_[q + _U3]
                 j4 += g * jr_[q + _U4]
                 j5 += g * jr_[q + _U5]
-                s0 += g * js_[q]
-                s1 += g * js_[q + _U1]
-                s2 += g * js_[q + _U2]
-                s3 += g * js_[q + _U3]
-                s4 += g * js_[q + _U4]
-                s5 += g * js_[q + _U5]
+                q = np.uint64(k) * _U2
+                gx = g * sg_[q]
+                gy = g * sg_[q + _U1]
+                s0 += gx
+                s1 += gx * x
+                s2 += gx * yv
+                s3 += gy
+                s4 += gy * x
+                s5 += gy * yv
         elif order == 5:  # written out too: flat unsigned indices, branch-free weights
             for k in range(kend):
                 wk = wr_[k]
@@ -1474,12 +1485,15 @@ def _nb_icgn_target(
                 j3 += g * jr_[q + _U3]
                 j4 += g * jr_[q + _U4]
                 j5 += g * jr_[q + _U5]
-                s0 += g * js_[q]
-                s1 += g * js_[q + _U1]
-                s2 += g * js_[q + _U2]
-                s3 += g * js_[q + _U3]
-                s4 += g * js_[q + _U4]
-                s5 += g * js_[q + _U5]
+                q = np.uint64(k) * _U2
+                gx = g * sg_[q]
+                gy = g * sg_[q + _U1]
+                s0 += gx
+                s1 += gx * x
+                s2 += gx * yv
+                s3 += gy
+                s4 += gy * x
+                s5 += gy * yv
         else:
             for k in range(kend):
                 wk = wt[i, k]
@@ -1502,12 +1516,14 @@ def _nb_icgn_target(
                 j3 += g * jac[i, k, 3]
                 j4 += g * jac[i, k, 4]
                 j5 += g * jac[i, k, 5]
-                s0 += g * jac_s[i, k, 0]
-                s1 += g * jac_s[i, k, 1]
-                s2 += g * jac_s[i, k, 2]
-                s3 += g * jac_s[i, k, 3]
-                s4 += g * jac_s[i, k, 4]
-                s5 += g * jac_s[i, k, 5]
+                gx = g * sgrad[i, k, 0]
+                gy = g * sgrad[i, k, 1]
+                s0 += gx
+                s1 += gx * x
+                s2 += gx * yv
+                s3 += gy
+                s4 += gy * x
+                s5 += gy * yv
         jg[0] = j0
         jg[1] = j1
         jg[2] = j2
@@ -1618,7 +1634,7 @@ def _nb_icgn_loop(
     hess,
     jsum,
     jf,
-    jac_s,
+    sgrad,
     jsum_s,
     scale,
     basis,
@@ -1660,7 +1676,7 @@ def _nb_icgn_loop(
                 hess,
                 jsum,
                 jf,
-                jac_s,
+                sgrad,
                 jsum_s,
                 scale,
                 basis,
@@ -1703,7 +1719,7 @@ def _nb_icgn_image(
     hess,
     jsum,
     jf,
-    jac_s,
+    sgrad,
     jsum_s,
     scale,
     basis,
@@ -1771,7 +1787,7 @@ def _nb_icgn_image(
                 hess,
                 jsum,
                 jf,
-                jac_s,
+                sgrad,
                 jsum_s,
                 scale,
                 basis,

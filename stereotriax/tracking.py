@@ -25,16 +25,25 @@ Which template
 ``template="reference"`` (default) correlates every frame with the first one, so
 errors do not accumulate: the scatter stays at the single-pair noise bound however
 long the series. With ``"icgn"`` the affine shape function follows the homogeneous
-stretch of each dot, so the reference template holds to large strain (tested to
-15 % axial strain). ``template="previous"`` correlates each frame with the one
-before (the paper's choice): it follows any change of appearance but the per-step
-errors add up as a random walk (``sqrt(t)`` growth of the scatter), so use it only
-when the dots' look changes in ways an affine map cannot follow (lighting, strong
-non-affine distortion of a dot). ``template="auto"`` keeps the reference template of
-a target until its ZNCC drops below ``zncc_threshold``, then takes the current frame
-as that target's new template: the reference precision while it lasts, with the
-robustness of updates where needed; it is the right choice for ``"biquadratic"``
-(translation only) beyond a few per cent of strain.
+stretch of each dot (started from the neighbours' displacement gradient, so that the
+warp directions a dot's template does not determine follow the surface too), and the
+reference template holds to large strain. Measured on rendered series through the
+cell at 1/4 scale, homogeneous strain with ``er = -ea/2`` in steps of 1 % or 2 %
+(``benchmarks/large_strain.py``): every target, the low-contrast coloured reference
+dots included, is measured to 15 % axial strain (tested) and every plain dot to 20 %,
+with displacement errors of 0.024 px RMS at 15 %; at 20 % three coloured dots of the
+red row are lost. ``template="previous"`` correlates each frame with the one before
+(the paper's choice): it follows any change of appearance, and measured every target
+to 20 %, but the per-step errors add up as a random walk (0.059 px RMS at 15 % with
+1 % steps, 2.5x the reference's), so use it only when the dots' look changes in ways
+an affine map cannot follow (lighting, strong non-affine distortion of a dot) or
+beyond 20 %. ``template="auto"`` keeps the reference template of a target until its
+ZNCC drops below ``zncc_threshold``, then takes the current frame as that target's new
+template: on those series it never needed to (ZNCC >= 0.98 to 20 %) and equals
+``"reference"``; it is the right choice for ``"biquadratic"`` (translation only)
+beyond a few per cent of strain. Jumps between frames larger than about half the dot
+pitch from a standstill (5 % steps in that series) defeat every policy: split such a
+series into chunks seeded by a detection (:meth:`TrackingSession.reseeded`).
 """
 
 from __future__ import annotations
@@ -199,7 +208,7 @@ def _merge(old: sp.IcgnReference, new: sp.IcgnReference, sel) -> sp.IcgnReferenc
 
     fields = []
     for name, a, b in zip(old._fields, old, new, strict=True):
-        if name in ("xi", "eta", "weight", "f", "jac", "jac_s"):
+        if name in ("xi", "eta", "weight", "f", "jac", "sgrad"):
             a, b = pad(a), pad(b)
         a = a.copy()
         a[sel] = b
@@ -218,8 +227,15 @@ class HybridTracker:
     method : {"icgn", "biquadratic"}
         Sub-pixel method (see the module docstring).
     template : {"reference", "previous", "auto"}
-        Where the correlation template comes from (see "Which template" in the module
-        docstring).
+        Where the correlation template comes from (measured in "Which template" in
+        the module docstring). ``"reference"`` (default), frame 0: no accumulated
+        error; with ``"icgn"`` every target, coloured ones included, stays measured
+        to 15 % axial strain (tested) and plain dots to 20 %. ``"previous"``, the
+        frame before: follows any change of a dot's look, at a random-walk error
+        (2.5x the reference's at 15 %); for lighting changes, non-affine distortion of
+        the dots, or strains beyond 20 %. ``"auto"``: the reference until a target's
+        ZNCC falls below ``zncc_threshold``, then that frame; the choice for
+        ``"biquadratic"`` beyond a few per cent of strain.
     subset_radius : int, optional
         Half side (pixel) of the square correlation subset; default
         ``ceil(1.2 r + 5)`` with ``r`` the dot radius from ``start``'s ``area``.
