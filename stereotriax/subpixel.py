@@ -5,8 +5,9 @@ Every kernel works on a *stack* of small windows, one per target, shaped
 Python loop over targets. Coordinates inside a window are ``(row, col)`` with pixel
 centres at integers (OpenCV's convention), ``row`` = image ``v``, ``col`` = image ``u``.
 
-The three estimators, from the cheapest to the most precise (ALGORITHMS.md,
-"Sub-pixel localisation"):
+The three estimators, from the cheapest to the most precise (the paper's PTV and
+bi-quadratic sub-pixel DIC, and IC-GN; ``benchmarks/subpixel.py`` and
+``benchmarks/subpixel_real.py`` measure them):
 
 * :func:`ptv_centroids`: binarise each window at its local mid level and take the
   centroid of the blob nearest a prediction (the paper's PTV step, +/-0.3 px).
@@ -696,13 +697,17 @@ def icgn(
     into one 2D array, or the compiled kernel), and solves the ZNSSD problem
     ``min ||f + J dp - a g - b||`` jointly for the warp increment ``dp`` and an
     intensity gain/offset ``(a, b)``, the latter eliminated exactly (Schur
-    complement: ``H' = H - J^T G (G^T G)^-1 G^T J`` with ``G = [g, 1]``; this is the
+    complement: ``H' = H - J^T G (G^T G)^-1 G^T J_s`` with ``G = [g, 1]``; this is the
     ZNSSD minimum, without the slow alternation between normalisation and warp that
     the usual fixed ``||f|| / ||g||`` factor causes on the thin edge band of a dot).
     Directions that the reference does not determine (the rotation of a round dot)
     get no step. The warp is composed ``W(p) <- W(p) o W(dp)^-1``. All the targets
     iterate together (a batched Gauss-Newton); converged targets drop out.
-    ALGORITHMS.md, "Sub-pixel localisation".
+
+    The estimate solves ``J^T r = 0`` with ``J`` the reference's steepest-descent
+    images (``ref.jac``, from its central differences by default); the Gauss-Newton
+    matrix is ``J^T J_s`` with ``J_s`` the interpolant's own sensitivity to the warp
+    (``ref.sgrad``), so the iterations converge quadratically to that estimate.
     """
     n, h, w = coeffs.shape
     p = np.array(p0, dtype=np.float64).reshape(n, 6)
@@ -952,8 +957,8 @@ def cramer_rao_bound(sum_grad2, sigma: float, *, images: int = 2):
     """Cramer-Rao bound on the standard deviation of a shift estimate (pixel).
 
     ``sigma_u >= sqrt(images) * sigma / sqrt(sum f_x^2)``; ``images=1`` for a known
-    noise-free pattern, ``images=2`` for DIC between two noisy images
-    (ALGORITHMS.md, "The noise limit").
+    noise-free pattern, ``images=2`` for DIC between two noisy images of equal
+    noise and equal ``sum f_x^2`` (two positions, each from one noisy image).
     """
     return np.sqrt(images) * sigma / np.sqrt(np.asarray(sum_grad2, dtype=np.float64))
 

@@ -264,7 +264,7 @@ class HybridTracker:
         (``benchmarks/subpixel_real.py``) max |bias| <= 0.001 px and an RMS error
         within 1.00x of a plain full-subset quintic IC-GN; on synthetic sharp dots
         |bias| <= 0.0005 px (``benchmarks/subpixel.py``). Cubic: the fast option, about
-        0.7x the per-frame cost (``benchmarks/tracking.py``), with up to 0.003 px of
+        0.75x the per-frame cost (``benchmarks/tracking.py``), with up to 0.003 px of
         phase-locked bias on real photographs and an RMS error up to 1.6x the
         reference on dots ~20 px across.
     max_iter : int

@@ -284,3 +284,32 @@ def test_icgn_image_equals_windows_then_icgn(rng, order, dtype):
 def test_cramer_rao_bound_formula():
     assert_allclose(sp.cramer_rao_bound(400.0, 2.0), np.sqrt(2) * 2 / 20)
     assert_allclose(sp.cramer_rao_bound(400.0, 2.0, images=1), 0.1)
+
+
+def test_icgn_converges_quadratically_with_central_difference_gradients(sweep):
+    # the estimate uses the reference's central differences, the Gauss-Newton matrix
+    # the interpolant's own derivative: few iterations to 1e-6 px from up to 1 px away
+    # on sharp dots (measured 4; with J^T J of the central differences alone, 9, and
+    # 20 and more on the rendered series of test_tracking's 15 % strain test)
+    _, refs, curs = sweep
+    order = 5
+    rw, ro = crop(refs, RAD + order + 3)
+    cw, co = crop(curs, SIZE // 2 - 2)
+    out = {}
+    for gradient in ("central", "spline"):
+        ref = sp.icgn_reference(rw, ro, RAD, order=order, gradient=gradient)
+        p, _, st, n_iter = sp.icgn(
+            ref, sp.prefilter_windows(cw, order), co, np.zeros((len(refs), 6)), tol=1e-6
+        )
+        assert (st == S.ok).all()
+        out[gradient] = (p, n_iter)
+    assert out["central"][1].max() <= out["spline"][1].max() + 1 <= 7
+    # the two test functions give estimates within a few 1e-4 px on these dots
+    assert_allclose(out["central"][0][:, [0, 3]], out["spline"][0][:, [0, 3]], atol=1e-3)
+
+
+def test_icgn_reference_refuses_unknown_options():
+    win = np.zeros((2, 31, 31))
+    for kw, name in (({"pixels": "some"}, "pixels"), ({"gradient": "sobel"}, "gradient")):
+        with pytest.raises(ValueError, match=name):
+            sp.icgn_reference(win, np.zeros((2, 2), int), 10, **kw)
