@@ -22,8 +22,11 @@ whole pixel in both axes (11 x 11 shifts). For each edge sharpness:
 
   An earlier version drew only 24 reference noises, each shared by 11 pairs, so the
   reference half of the variance was sampled 24 times and std/CRB scattered by
-  +/- 0.15 (0.91-1.18 for the same method); with independent pairs the ratios of
-  the unbiased correlation methods sit at 1.00 within their interval.
+  +/- 0.15 (0.91-1.18 for the same method, 0.92-0.94 for IC-GN at low noise: no
+  estimator beat the bound, the bound was sampled badly); with independent pairs
+  IC-GN's ratios are 0.98-1.05 at every blur and noise level, at the bound within
+  about their +/- 0.04 sampling interval. (The bi-quadratic fit's ratio rises at low
+  noise on sharp dots: its steep pixel-locking bias curve amplifies the noise.)
 
 Methods: PTV binarised centroid, biquadratic, icgn (quintic B-spline, the tracker's
 default) and icgn_cubic, and
