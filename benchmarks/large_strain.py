@@ -126,6 +126,8 @@ def main(argv=None):
         tv_all = truth.v.sel(camera=cam).values
         start, tid = start_and_truth(rgb[0], grid, tu_all[0], tv_all[0])
         coloured = start.kind.values != 0  # row/column reference, origin
+        for policy in POLICIES:  # compile the kernels outside the timings
+            HybridTracker(template=policy, progress=False).track(grey_all[:2], start)
         series = [(f"steps of {args.step:.0%}", np.arange(len(eps)))] + [
             (f"steps of {c * args.step:.0%}", np.arange(0, len(eps), c)) for c in args.coarse
         ]
