@@ -32,7 +32,7 @@ cell at 1/4 scale, homogeneous strain with ``er = -ea/2`` in steps of 1 % or 2 %
 (``benchmarks/large_strain.py``): every target, the low-contrast coloured reference
 dots included, is measured to 15 % axial strain (tested) and every plain dot to 20 %,
 with displacement errors of 0.024 px RMS at 15 %; at 20 % three coloured dots of the
-red row are lost. ``template="previous"`` correlates each frame with the one before
+red row are lost (the cubic ``order=3`` keeps them there). ``template="previous"`` correlates each frame with the one before
 (the paper's choice): it follows any change of appearance, and measured every target
 to 20 %, but the per-step errors add up as a random walk (0.059 px RMS at 15 % with
 1 % steps, 2.5x the reference's), so use it only when the dots' look changes in ways
