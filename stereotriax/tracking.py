@@ -27,23 +27,24 @@ errors do not accumulate: the scatter stays at the single-pair noise bound howev
 long the series. With ``"icgn"`` the affine shape function follows the homogeneous
 stretch of each dot (started from the neighbours' displacement gradient, so that the
 warp directions a dot's template does not determine follow the surface too), and the
-reference template holds to large strain. Measured on rendered series through the
-cell at 1/4 scale, homogeneous strain with ``er = -ea/2`` in steps of 1 % or 2 %
+reference template holds to large strain. Measured on rendered series through the cell
+at 1/4 scale, homogeneous strain with ``er = -ea/2`` in steps of 1 % or 2 %
 (``benchmarks/large_strain.py``): every target, the low-contrast coloured reference
 dots included, is measured to 15 % axial strain (tested) and every plain dot to 20 %,
 with displacement errors of 0.024 px RMS at 15 %; at 20 % three coloured dots of the
-red row are lost (the cubic ``order=3`` keeps them there). ``template="previous"`` correlates each frame with the one before
-(the paper's choice): it follows any change of appearance, and measured every target
-to 20 %, but the per-step errors add up as a random walk (0.059 px RMS at 15 % with
-1 % steps, 2.5x the reference's), so use it only when the dots' look changes in ways
-an affine map cannot follow (lighting, strong non-affine distortion of a dot) or
-beyond 20 %. ``template="auto"`` keeps the reference template of a target until its
-ZNCC drops below ``zncc_threshold``, then takes the current frame as that target's new
-template: on those series it never needed to (ZNCC >= 0.98 to 20 %) and equals
-``"reference"``; it is the right choice for ``"biquadratic"`` (translation only)
-beyond a few per cent of strain. Jumps between frames larger than about half the dot
-pitch from a standstill (5 % steps in that series) defeat every policy: split such a
-series into chunks seeded by a detection (:meth:`TrackingSession.reseeded`).
+red row are lost (the cubic ``order=3`` keeps them there). ``template="previous"``
+correlates each frame with the one before (the paper's choice): it follows any change
+of appearance, and measured every target to 20 %, but the per-step errors add up as a
+random walk (0.059 px RMS at 15 % with 1 % steps, 2.5x the reference's), so use it
+only when the dots' look changes in ways an affine map cannot follow (lighting, strong
+non-affine distortion of a dot) or beyond 20 %. ``template="auto"`` keeps the
+reference template of a target until its ZNCC drops below ``zncc_threshold``, then
+takes the current frame as that target's new template: on those series it never needed
+to (ZNCC >= 0.98 to 20 %) and equals ``"reference"``; it is the right choice for
+``"biquadratic"`` (translation only) beyond a few per cent of strain. Jumps between
+frames larger than about half the dot pitch from a standstill (5 % steps in that
+series) defeat every policy: split such a series into chunks seeded by a detection
+(:meth:`TrackingSession.reseeded`).
 """
 
 from __future__ import annotations
