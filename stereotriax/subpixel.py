@@ -5,8 +5,9 @@ Every kernel works on a *stack* of small windows, one per target, shaped
 Python loop over targets. Coordinates inside a window are ``(row, col)`` with pixel
 centres at integers (OpenCV's convention), ``row`` = image ``v``, ``col`` = image ``u``.
 
-The three estimators, from the cheapest to the most precise (ALGORITHMS.md,
-"Sub-pixel localisation"):
+The three estimators, from the cheapest to the most precise (the paper's PTV and
+bi-quadratic sub-pixel DIC, and IC-GN; ``benchmarks/subpixel.py`` and
+``benchmarks/subpixel_real.py`` measure them):
 
 * :func:`ptv_centroids`: binarise each window at its local mid level and take the
   centroid of the blob nearest a prediction (the paper's PTV step, +/-0.3 px).
@@ -397,9 +398,11 @@ class IcgnReference(NamedTuple):
     fnorm : (n,) float64
         ``sqrt(sum w f^2)``.
     jac : (n, K, 6) float64
-        Steepest-descent images for ``p = (u, u_x, u_y, v, v_x, v_y)``.
+        Steepest-descent images for ``p = (u, u_x, u_y, v, v_x, v_y)`` from the
+        reference gradients (the test functions: the estimate solves ``J^T r = 0``).
     hess : (n, 6, 6) float64
-        Gauss-Newton Hessian ``J^T J``.
+        Gauss-Newton matrix ``J^T J_s`` (not symmetric when the gradients are central
+        differences).
     jsum, jf : (n, 6) float64
         ``sum J`` and ``J^T f`` (constant over the iterations).
     scale : (n, 6) float64
@@ -413,6 +416,13 @@ class IcgnReference(NamedTuple):
         ``sum w f_col^2`` and ``sum w f_row^2``: the Cramer-Rao denominators.
     status : (n,) int8
         ``ok`` or ``flat``.
+    sgrad : (n, K, 2) float64
+        ``(f_col, f_row)`` from the derivative of the B-spline interpolant, weighted:
+        the steepest-descent images ``J_s`` built from them are the sensitivity of the
+        interpolated image to the warp (the same as ``jac`` with
+        ``gradient="spline"``).
+    jsum_s : (n, 6) float64
+        ``sum J_s``.
     """
 
     center: np.ndarray
@@ -431,6 +441,8 @@ class IcgnReference(NamedTuple):
     sum_fx2: np.ndarray
     sum_fy2: np.ndarray
     status: np.ndarray
+    sgrad: np.ndarray
+    jsum_s: np.ndarray
 
 
 def icgn_reference(
@@ -440,6 +452,8 @@ def icgn_reference(
     *,
     order: int = 5,
     edge_fraction: float = 0.02,
+    pixels: str = "edge",
+    gradient: str = "central",
 ) -> IcgnReference:
     """Prepare reference subsets for IC-GN from reference windows.
 
@@ -453,28 +467,51 @@ def icgn_reference(
     radius : int
         Half side of the square subset.
     order : {3, 5}
-        B-spline order used for the gradients.
+        B-spline order of the current-image interpolant (and of the gradients with
+        ``gradient="spline"``); the windows need ``order`` pixels of margin.
     edge_fraction : float
         Keep the subset pixels whose gradient magnitude exceeds this fraction of the
         subset's largest and twice the median gradient magnitude (the noise level of
         the flat majority of a dot's subset); the rest (flat interior and background)
         carries no information on position (it adds nothing to ``sum f_x^2``), slows
         the convergence with noise and is dropped.
+    pixels : {"edge", "all"}
+        ``"edge"`` (default): only the pixels ``edge_fraction`` selects; ``"all"``:
+        every pixel of the subset (a plain full-subset IC-GN; measured no more
+        accurate, on real photographs or synthetic dots, and slower).
+    gradient : {"central", "spline"}
+        Reference gradients by central differences of the pixels (default), or the
+        derivative of the B-spline interpolant at the knots. Measured on real
+        photographs of dots moved by exact sub-pixel steps
+        (``benchmarks/subpixel_real.py``), the spline derivative raises the RMS error
+        by about half and the phase-locked bias two- to three-fold; on synthetic
+        dots central differences are also less biased
+        (``benchmarks/subpixel.py``).
 
     Returns
     -------
     IcgnReference
     """
+    if pixels not in ("edge", "all"):
+        raise ValueError(f"pixels must be 'edge' or 'all'; got {pixels!r}")
+    if gradient not in ("central", "spline"):
+        raise ValueError(f"gradient must be 'central' or 'spline'; got {gradient!r}")
     n, h, _ = windows.shape
     c0 = h // 2
     if c0 - radius < order:
         raise ValueError(f"windows of side {h} are too small for a subset radius {radius}")
     coeffs = prefilter_windows(windows, order)
-    grow, gcol = _spline_gradients(coeffs, order)
+    srow, scol = _spline_gradients(coeffs, order)
+    if gradient == "spline":
+        grow, gcol = srow, scol
+    else:
+        grow, gcol = np.gradient(np.asarray(windows, np.float64), axis=(1, 2))
     sl = slice(c0 - radius, c0 + radius + 1)
     f = windows[:, sl, sl].reshape(n, -1)
     fy = grow[:, sl, sl].reshape(n, -1)
     fx = gcol[:, sl, sl].reshape(n, -1)
+    sy = srow[:, sl, sl].reshape(n, -1)
+    sx = scol[:, sl, sl].reshape(n, -1)
     eta, xi = (
         g.ravel().astype(np.float64) for g in np.mgrid[-radius : radius + 1, -radius : radius + 1]
     )
@@ -492,11 +529,14 @@ def icgn_reference(
     plane[1] = True
     band = ndi.binary_dilation(strong, structure=plane, iterations=_BAND)
     keep &= band.reshape(n, -1)
+    if pixels == "all":
+        keep = np.ones_like(keep)
     kmax = max(int(keep.sum(axis=1).max()), 1)
     idx = np.argsort(~keep, axis=1, kind="stable")[:, :kmax]  # kept pixels first
     take = np.take_along_axis
     w = take(keep, idx, 1).astype(np.float64)
     f, fx, fy = take(f, idx, 1), take(fx, idx, 1), take(fy, idx, 1)
+    sx, sy = take(sx, idx, 1), take(sy, idx, 1)
     xi, eta = xi[idx], eta[idx]
     sw = w.sum(axis=1)
     fm = (w * f).sum(axis=1) / np.maximum(sw, 1)
@@ -504,7 +544,16 @@ def icgn_reference(
     fnorm = np.sqrt((f**2).sum(axis=1))
     fx, fy = fx * w, fy * w
     jac = np.stack([fx, fx * xi, fx * eta, fy, fy * xi, fy * eta], axis=2)
-    hess = np.einsum("nki,nkj->nij", jac, jac)
+    if gradient == "spline":
+        sx, sy = fx, fy
+    else:
+        sx, sy = sx * w, sy * w
+    jac_s = np.stack([sx, sx * xi, sx * eta, sy, sy * xi, sy * eta], axis=2)
+    # the test functions (jac) fix the estimate, jac^T r = 0; the sensitivity of the
+    # interpolant (jac_s) gives the Gauss-Newton matrix, so that the iterations converge
+    # quadratically whatever the test functions
+    hess = np.einsum("nki,nkj->nij", jac, jac_s)
+    hsym = np.einsum("nki,nkj->nij", jac, jac)
     # Pseudo-inverse in parameters scaled to pixels at the subset edge
     # (u, r u_x, r u_y, v, r v_x, r v_y): the rotation of a round dot is unobservable
     # (a null direction of H), and an ordinary inverse lets it drift without end.
@@ -512,7 +561,7 @@ def icgn_reference(
     rad = np.maximum(rad, 1.0)
     scale = np.ones((n, 6))
     scale[:, [1, 2, 4, 5]] = rad[:, None]
-    hs = hess / (scale[:, :, None] * scale[:, None, :])
+    hs = hsym / (scale[:, :, None] * scale[:, None, :])
     evals, basis = np.linalg.eigh(hs)
     top = evals[:, -1:]
     kept = evals > _RANK_TOL * top
@@ -540,6 +589,8 @@ def icgn_reference(
         (fx**2).sum(1),
         (fy**2).sum(1),
         status,
+        np.stack([sx, sy], axis=2),
+        jac_s.sum(1),
     )
 
 
@@ -646,13 +697,17 @@ def icgn(
     into one 2D array, or the compiled kernel), and solves the ZNSSD problem
     ``min ||f + J dp - a g - b||`` jointly for the warp increment ``dp`` and an
     intensity gain/offset ``(a, b)``, the latter eliminated exactly (Schur
-    complement: ``H' = H - J^T G (G^T G)^-1 G^T J`` with ``G = [g, 1]``; this is the
+    complement: ``H' = H - J^T G (G^T G)^-1 G^T J_s`` with ``G = [g, 1]``; this is the
     ZNSSD minimum, without the slow alternation between normalisation and warp that
     the usual fixed ``||f|| / ||g||`` factor causes on the thin edge band of a dot).
     Directions that the reference does not determine (the rotation of a round dot)
     get no step. The warp is composed ``W(p) <- W(p) o W(dp)^-1``. All the targets
     iterate together (a batched Gauss-Newton); converged targets drop out.
-    ALGORITHMS.md, "Sub-pixel localisation".
+
+    The estimate solves ``J^T r = 0`` with ``J`` the reference's steepest-descent
+    images (``ref.jac``, from its central differences by default); the Gauss-Newton
+    matrix is ``J^T J_s`` with ``J_s`` the interpolant's own sensitivity to the warp
+    (``ref.sgrad``), so the iterations converge quadratically to that estimate.
     """
     n, h, w = coeffs.shape
     p = np.array(p0, dtype=np.float64).reshape(n, 6)
@@ -721,7 +776,15 @@ def icgn(
             ginv = (
                 np.stack([np.stack([sw, -sg], 1), np.stack([-sg, sgg], 1)], 1) / det[:, None, None]
             )
-        hp = ref.hess[idx] - np.einsum("nia,nab,njb->nij", jg, ginv, jg)
+        gs = g[..., None] * ref.sgrad[idx]  # (m, K, 2)
+        gjs = np.concatenate(
+            [gs[..., :1], gs[..., :1] * xi[..., None], gs[..., :1] * eta[..., None]], axis=2
+        ).sum(1)
+        gjt = np.concatenate(
+            [gs[..., 1:], gs[..., 1:] * xi[..., None], gs[..., 1:] * eta[..., None]], axis=2
+        ).sum(1)
+        js = np.stack([np.concatenate([gjs, gjt], axis=1), ref.jsum_s[idx]], axis=2)
+        hp = ref.hess[idx] - np.einsum("nia,nab,njb->nij", jg, ginv, js)
         bp = ref.jf[idx] - np.einsum("nia,nab,nb->ni", jg, ginv, gtf)
         dp = -_solve_truncated(hp, bp, ref.scale[idx], ref.basis[idx], ref.keep[idx])
         m = _warp_matrix(pa) @ np.linalg.inv(_warp_matrix(dp))
@@ -755,6 +818,8 @@ def _kernel_ref_args(ref, rel, p, todo, order, max_iter, tol, status, zncc, n_it
         f64(ref.hess),
         f64(ref.jsum),
         f64(ref.jf),
+        f64(ref.sgrad),
+        f64(ref.jsum_s),
         f64(ref.scale),
         f64(ref.basis),
         f64(ref.keep),
@@ -892,8 +957,8 @@ def cramer_rao_bound(sum_grad2, sigma: float, *, images: int = 2):
     """Cramer-Rao bound on the standard deviation of a shift estimate (pixel).
 
     ``sigma_u >= sqrt(images) * sigma / sqrt(sum f_x^2)``; ``images=1`` for a known
-    noise-free pattern, ``images=2`` for DIC between two noisy images
-    (ALGORITHMS.md, "The noise limit").
+    noise-free pattern, ``images=2`` for DIC between two noisy images of equal
+    noise and equal ``sum f_x^2`` (two positions, each from one noisy image).
     """
     return np.sqrt(images) * sigma / np.sqrt(np.asarray(sum_grad2, dtype=np.float64))
 
@@ -1129,6 +1194,22 @@ def _nb_weights(t, order, wv):
 
 
 @_njit_inline
+def _nb_quintic(t):
+    # the six quintic B-spline weights at offsets -2 .. 3 for a fraction t in [0, 1):
+    # the pieces of the kernel at |x| = 2 + t, 1 + t, t, 1 - t, 2 - t, 3 - t (Horner)
+    s = 1.0 - t
+    u = 1.0 + t
+    v = 2.0 - t
+    w1 = (51.0 + u * (75.0 + u * (-210.0 + u * (150.0 + u * (-45.0 + 5.0 * u))))) / 120.0
+    w4 = (51.0 + v * (75.0 + v * (-210.0 + v * (150.0 + v * (-45.0 + 5.0 * v))))) / 120.0
+    t2 = t * t
+    s2 = s * s
+    w2 = (66.0 + t2 * (-60.0 + t2 * (30.0 - 10.0 * t))) / 120.0
+    w3 = (66.0 + s2 * (-60.0 + s2 * (30.0 - 10.0 * s))) / 120.0
+    return s2 * s2 * s / 120.0, w1, w2, w3, w4, t2 * t2 * t / 120.0
+
+
+@_njit_inline
 def _nb_solve6(a, b, x):
     # x = a^-1 b for a (6, 6) system, Gaussian elimination with partial pivoting (a, b
     # are overwritten); no allocation, unlike np.linalg.solve
@@ -1196,6 +1277,8 @@ def _nb_icgn_target(
     hess,
     jsum,
     jf,
+    sgrad,
+    jsum_s,
     scale,
     basis,
     keep,
@@ -1209,6 +1292,7 @@ def _nb_icgn_target(
     wr,
     wc,
     jg,
+    jgs,
     hp,
     bp,
     bs,
@@ -1255,6 +1339,7 @@ def _nb_icgn_target(
     wr_ = wt[i]
     fr_ = f[i]
     jr_ = jac[i].reshape(kk * 6)
+    sg_ = sgrad[i].reshape(kk * 2)
     for it in range(max_iter):
         m00 = 1.0 + p[i, 1]
         m01 = p[i, 2]
@@ -1299,6 +1384,12 @@ def _nb_icgn_target(
         j3 = 0.0
         j4 = 0.0
         j5 = 0.0
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        s3 = 0.0
+        s4 = 0.0
+        s5 = 0.0
         if order == 3:  # written out: the cubic B-spline is the default
             # flat, unsigned indices: no negative-index wraparound in the hot loop
             for k in range(kend):
@@ -1349,6 +1440,65 @@ def _nb_icgn_target(
                 j3 += g * jr_[q + _U3]
                 j4 += g * jr_[q + _U4]
                 j5 += g * jr_[q + _U5]
+                q = np.uint64(k) * _U2
+                gx = g * sg_[q]
+                gy = g * sg_[q + _U1]
+                s0 += gx
+                s1 += gx * x
+                s2 += gx * yv
+                s3 += gy
+                s4 += gy * x
+                s5 += gy * yv
+        elif order == 5:  # written out too: flat unsigned indices, branch-free weights
+            for k in range(kend):
+                wk = wr_[k]
+                if sparse and wk == 0.0:
+                    continue
+                x = xr_[k]
+                yv = er_[k]
+                rr = r_rel + m10 * x + m11 * yv
+                cc = c_rel + m00 * x + m01 * yv
+                r0 = np.uint64(rr)  # rr, cc >= 2 here: truncation is the floor
+                c0 = np.uint64(cc)
+                t = rr - np.float64(r0)
+                r_0, r_1, r_2, r_3, r_4, r_5 = _nb_quintic(t)
+                t = cc - np.float64(c0)
+                c_0, c_1, c_2, c_3, c_4, c_5 = _nb_quintic(t)
+                q = (r0 - _U2) * uw + c0 - _U2
+                g = 0.0
+                for rw in (r_0, r_1, r_2, r_3, r_4, r_5):
+                    g += rw * (
+                        c_0 * cfl[q]
+                        + c_1 * cfl[q + _U1]
+                        + c_2 * cfl[q + _U2]
+                        + c_3 * cfl[q + _U3]
+                        + c_4 * cfl[q + _U4]
+                        + c_5 * cfl[q + _U5]
+                    )
+                    q += uw
+                g *= wk
+                fk = fr_[k]
+                sw += wk
+                sg += g
+                sgg += g * g
+                sfg += fk * g
+                sf += fk
+                q = np.uint64(k) * _U6
+                j0 += g * jr_[q]
+                j1 += g * jr_[q + _U1]
+                j2 += g * jr_[q + _U2]
+                j3 += g * jr_[q + _U3]
+                j4 += g * jr_[q + _U4]
+                j5 += g * jr_[q + _U5]
+                q = np.uint64(k) * _U2
+                gx = g * sg_[q]
+                gy = g * sg_[q + _U1]
+                s0 += gx
+                s1 += gx * x
+                s2 += gx * yv
+                s3 += gy
+                s4 += gy * x
+                s5 += gy * yv
         else:
             for k in range(kend):
                 wk = wt[i, k]
@@ -1371,12 +1521,26 @@ def _nb_icgn_target(
                 j3 += g * jac[i, k, 3]
                 j4 += g * jac[i, k, 4]
                 j5 += g * jac[i, k, 5]
+                gx = g * sgrad[i, k, 0]
+                gy = g * sgrad[i, k, 1]
+                s0 += gx
+                s1 += gx * x
+                s2 += gx * yv
+                s3 += gy
+                s4 += gy * x
+                s5 += gy * yv
         jg[0] = j0
         jg[1] = j1
         jg[2] = j2
         jg[3] = j3
         jg[4] = j4
         jg[5] = j5
+        jgs[0] = s0
+        jgs[1] = s1
+        jgs[2] = s2
+        jgs[3] = s3
+        jgs[4] = s4
+        jgs[5] = s5
         gn2 = sgg - sg * sg / sw
         if not gn2 > 1e-18:
             status[i] = FLAT
@@ -1392,7 +1556,7 @@ def _nb_icgn_target(
             ta = i00 * ga + i01 * sa
             ua = i01 * ga + i11 * sa
             for b in range(6):
-                hp[a, b] = hess[i, a, b] - (ta * jg[b] + ua * jsum[i, b])
+                hp[a, b] = hess[i, a, b] - (ta * jgs[b] + ua * jsum_s[i, b])
             bp[a] = jf[i, a] - (ta * sfg + ua * sf)
         # truncated solve in the scaled eigenbasis of the reference Hessian:
         # hr = Bs^T hp Bs, br = Bs^T bp with Bs = diag(1 / scale) basis
@@ -1475,6 +1639,8 @@ def _nb_icgn_loop(
     hess,
     jsum,
     jf,
+    sgrad,
+    jsum_s,
     scale,
     basis,
     keep,
@@ -1491,6 +1657,7 @@ def _nb_icgn_loop(
     wr = np.empty(order + 1)
     wc = np.empty(order + 1)
     jg = np.empty(6)
+    jgs = np.empty(6)
     hp = np.empty((6, 6))
     bp = np.empty(6)
     bs = np.empty((6, 6))
@@ -1514,6 +1681,8 @@ def _nb_icgn_loop(
                 hess,
                 jsum,
                 jf,
+                sgrad,
+                jsum_s,
                 scale,
                 basis,
                 keep,
@@ -1527,6 +1696,7 @@ def _nb_icgn_loop(
                 wr,
                 wc,
                 jg,
+                jgs,
                 hp,
                 bp,
                 bs,
@@ -1554,6 +1724,8 @@ def _nb_icgn_image(
     hess,
     jsum,
     jf,
+    sgrad,
+    jsum_s,
     scale,
     basis,
     keep,
@@ -1575,6 +1747,7 @@ def _nb_icgn_image(
     wr = np.empty(order + 1)
     wc = np.empty(order + 1)
     jg = np.empty(6)
+    jgs = np.empty(6)
     hp = np.empty((6, 6))
     bp = np.empty(6)
     bs = np.empty((6, 6))
@@ -1619,6 +1792,8 @@ def _nb_icgn_image(
                 hess,
                 jsum,
                 jf,
+                sgrad,
+                jsum_s,
                 scale,
                 basis,
                 keep,
@@ -1632,6 +1807,7 @@ def _nb_icgn_image(
                 wr,
                 wc,
                 jg,
+                jgs,
                 hp,
                 bp,
                 bs,

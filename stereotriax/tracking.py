@@ -25,16 +25,26 @@ Which template
 ``template="reference"`` (default) correlates every frame with the first one, so
 errors do not accumulate: the scatter stays at the single-pair noise bound however
 long the series. With ``"icgn"`` the affine shape function follows the homogeneous
-stretch of each dot, so the reference template holds to large strain (tested to
-15 % axial strain). ``template="previous"`` correlates each frame with the one
-before (the paper's choice): it follows any change of appearance but the per-step
-errors add up as a random walk (``sqrt(t)`` growth of the scatter), so use it only
-when the dots' look changes in ways an affine map cannot follow (lighting, strong
-non-affine distortion of a dot). ``template="auto"`` keeps the reference template of
-a target until its ZNCC drops below ``zncc_threshold``, then takes the current frame
-as that target's new template: the reference precision while it lasts, with the
-robustness of updates where needed; it is the right choice for ``"biquadratic"``
-(translation only) beyond a few per cent of strain.
+stretch of each dot (started from the neighbours' displacement gradient, so that the
+warp directions a dot's template does not determine follow the surface too), and the
+reference template holds to large strain. Measured on rendered series through the cell
+at 1/4 scale, homogeneous strain with ``er = -ea/2`` in steps of 1 % or 2 %
+(``benchmarks/large_strain.py``): every target, the low-contrast coloured reference
+dots included, is measured to 15 % axial strain (tested) and every plain dot to 20 %,
+with displacement errors of 0.024 px RMS at 15 %; at 20 % three coloured dots of the
+red row are lost (the cubic ``order=3`` keeps them there). ``template="previous"``
+correlates each frame with the one before (the paper's choice): it follows any change
+of appearance, and measured every target to 20 %, but the per-step errors add up as a
+random walk (0.059 px RMS at 15 % with 1 % steps, 2.5x the reference's), so use it
+only when the dots' look changes in ways an affine map cannot follow (lighting, strong
+non-affine distortion of a dot) or beyond 20 %. ``template="auto"`` keeps the
+reference template of a target until its ZNCC drops below ``zncc_threshold``, then
+takes the current frame as that target's new template: on those series it never needed
+to (ZNCC >= 0.98 to 20 %) and equals ``"reference"``; it is the right choice for
+``"biquadratic"`` (translation only) beyond a few per cent of strain. Jumps between
+frames larger than about half the dot pitch from a standstill (5 % steps in that
+series) defeat every policy: split such a series into chunks seeded by a detection
+(:meth:`TrackingSession.reseeded`).
 """
 
 from __future__ import annotations
@@ -63,6 +73,8 @@ _F = STATUS["frame"]
 METHODS = ("icgn", "biquadratic")
 TEMPLATES = ("reference", "previous", "auto")
 PTV_MODES = ("auto", "always")
+GRADIENTS = ("central", "spline")
+SUBSET_PIXELS = ("edge", "all")
 
 
 # --- frame sources --------------------------------------------------------------------
@@ -210,7 +222,7 @@ def _merge(old: sp.IcgnReference, new: sp.IcgnReference, sel) -> sp.IcgnReferenc
 
     fields = []
     for name, a, b in zip(old._fields, old, new, strict=True):
-        if name in ("xi", "eta", "weight", "f", "jac"):
+        if name in ("xi", "eta", "weight", "f", "jac", "sgrad"):
             a, b = pad(a), pad(b)
         a = a.copy()
         a[sel] = b
@@ -229,8 +241,15 @@ class HybridTracker:
     method : {"icgn", "biquadratic"}
         Sub-pixel method (see the module docstring).
     template : {"reference", "previous", "auto"}
-        Where the correlation template comes from (see "Which template" in the module
-        docstring).
+        Where the correlation template comes from (measured in "Which template" in
+        the module docstring). ``"reference"`` (default), frame 0: no accumulated
+        error; with ``"icgn"`` every target, coloured ones included, stays measured
+        to 15 % axial strain (tested) and plain dots to 20 %. ``"previous"``, the
+        frame before: follows any change of a dot's look, at a random-walk error
+        (2.5x the reference's at 15 %); for lighting changes, non-affine distortion of
+        the dots, or strains beyond 20 %. ``"auto"``: the reference until a target's
+        ZNCC falls below ``zncc_threshold``, then that frame; the choice for
+        ``"biquadratic"`` beyond a few per cent of strain.
     subset_radius : int, optional
         Half side (pixel) of the square correlation subset; default
         ``ceil(1.2 r + 5)`` with ``r`` the dot radius from ``start``'s ``area``.
@@ -248,11 +267,20 @@ class HybridTracker:
         ``k`` nearest neighbours for the consistency check.
     min_contrast : float
         A frame whose median window contrast falls below this fraction of the first
-        frame's is untrackable (flash or dark frame) and flagged.
+        frame's is untrackable (flash or dark frame) and flagged; a target whose window
+        contrast falls below this fraction of its own in the first frame is not
+        measured in that frame (its match is rejected). Each target is judged against
+        itself: coloured reference dots, of a fraction of a black dot's grey-level
+        contrast, are measured like the others.
     order : {3, 5}
-        B-spline order of the ``"icgn"`` interpolant: cubic (default) measured
-        |bias| <= 0.0025 px on sharp dots (``benchmarks/subpixel.py``), quintic
-        <= 0.0012 px at about twice the cost.
+        B-spline order of the ``"icgn"`` interpolant. Quintic (default): on real
+        photographs of dots moved by exact sub-pixel steps
+        (``benchmarks/subpixel_real.py``) max |bias| <= 0.001 px and an RMS error
+        within 1.00x of a plain full-subset quintic IC-GN; on synthetic sharp dots
+        |bias| <= 0.0005 px (``benchmarks/subpixel.py``). Cubic: the fast option, about
+        0.75x the per-frame cost (``benchmarks/tracking.py``), with up to 0.003 px of
+        phase-locked bias on real photographs and an RMS error up to 1.6x the
+        reference on dots ~20 px across.
     max_iter : int
         IC-GN iteration limit.
     tol : float
@@ -265,6 +293,14 @@ class HybridTracker:
         instead of three. ``icgn``'s own default stays 1e-4.
     progress : bool
         Show a tqdm progress bar over frames.
+    gradient : {"central", "spline"}
+        Reference gradients of the ``"icgn"`` template: central differences
+        (default) or the derivative of the B-spline interpolant; the latter raises the
+        RMS error on real photographs by about half (``subpixel.icgn_reference``).
+    subset_pixels : {"edge", "all"}
+        ``"edge"`` (default): only the subset pixels near the dot's edge enter the
+        correlation (``subpixel.icgn_reference``); ``"all"``: every pixel of the
+        square subset, measured no more accurate and slower.
     ptv : {"auto", "always"}
         When the PTV estimate (binarised centroid) is computed. ``"always"``: for
         every target in every frame, the paper's hybrid taken literally. ``"auto"``
@@ -291,11 +327,13 @@ class HybridTracker:
         mistrack_tol: float = 0.5,
         neighbours: int = 8,
         min_contrast: float = 0.3,
-        order: int = 3,
+        order: int = 5,
         max_iter: int = 20,
         tol: float = 1e-3,
         progress: bool = True,
         ptv: str = "auto",
+        gradient: str = "central",
+        subset_pixels: str = "edge",
     ):
         self.method = check_choice("method", method, METHODS)
         self.template = check_choice("template", template, TEMPLATES)
@@ -330,6 +368,8 @@ class HybridTracker:
         self.tol = float(tol)
         self.progress = bool(progress)
         self.ptv = check_choice("ptv", ptv, PTV_MODES)
+        self.gradient = check_choice("gradient", gradient, GRADIENTS)
+        self.subset_pixels = check_choice("subset_pixels", subset_pixels, SUBSET_PIXELS)
 
     def __repr__(self) -> str:
         keys = [
@@ -346,6 +386,8 @@ class HybridTracker:
             "tol",
             "progress",
             "ptv",
+            "gradient",
+            "subset_pixels",
         ]
         opts = ", ".join(f"{k}={getattr(self, k)!r}" for k in keys)
         return f"HybridTracker({self.method!r}, {opts})"
@@ -645,14 +687,24 @@ class _Run:
 
     # -- templates -------------------------------------------------------------------
 
-    def _set_templates(self, img, pos, sel):
-        """(Re)build the templates of targets ``sel`` from ``img`` at ``pos[sel]``."""
+    def _set_templates(self, img, pos, sel, t=0):
+        """(Re)build the templates of targets ``sel`` from frame ``t`` at ``pos[sel]``."""
         cfg = self.cfg
+        if not hasattr(self, "t_template"):
+            self.t_template = np.zeros(self.n, np.int64)
+        self.t_template[sel] = t
         center = np.rint(pos[sel]).astype(np.int64)
         if cfg.method == "icgn":
             half = self.radius + cfg.order + 3
             win, org, inside = sp.extract_windows(img, center, half)
-            ref = sp.icgn_reference(win, org, self.radius, order=cfg.order)
+            ref = sp.icgn_reference(
+                win,
+                org,
+                self.radius,
+                order=cfg.order,
+                pixels=cfg.subset_pixels,
+                gradient=cfg.gradient,
+            )
             st = ref.status.copy()
             st[~inside] = sp.OUT_OF_WINDOW
             ref = ref._replace(status=st)
@@ -694,6 +746,12 @@ class _Run:
         )
         self.level0 = float(np.median(win.mean(axis=(1, 2))[inside])) if inside.any() else 0.0
         self._set_templates(img, self.pos, np.arange(n))
+        # each target's own contrast in the windows it will be measured in: a coloured
+        # dot has a fraction of a black dot's grey-level contrast, and must be judged
+        # against itself, not against the frame's median
+        org, _ = sp.window_origins(img.shape, np.rint(self.pos).astype(int), self._window_half())
+        lo, hi, _ = sp.window_stats(img, org, self._window_half())
+        self.contrast_t0 = hi - lo
         ok = self._template_ok() & inside
         self.visible = ok
         status = np.where(ok, _T.tracked, _T.out_of_view).astype(np.int8)
@@ -805,7 +863,7 @@ class _Run:
         ok = (st == sp.OK) & inside & (zncc >= cfg.min_zncc)
         # the hybrid search range: correlation only +/- search around the estimate
         ok &= np.abs(pos - startp).max(axis=1) <= cfg.search + 0.5
-        ok &= contrast >= cfg.min_contrast * self.contrast0
+        ok &= contrast >= cfg.min_contrast * self.contrast_t0[sel]
         pos[~ok] = np.nan
         # PTV on demand: a target correlated without its PTV estimate must match well,
         # else it is measured again the full way (PTV estimate, then correlation)
@@ -818,6 +876,32 @@ class _Run:
             ):
                 mine[again] = theirs
         return pos, zncc, ok, inside, aff, contrast, mean
+
+    def _shape_from_neighbours(self):
+        """Start the affine shape of frame-0 templates from the neighbours' motion.
+
+        The Gauss-Newton steps leave out the warp directions that a dot's template
+        does not determine (the rotation of a round dot, and for a small or
+        low-contrast dot one more deformation direction whose information is below
+        the rank tolerance): those keep their start value. Started from the last
+        frame's warp they would stay at zero as the specimen deforms, and at large
+        strain the mismatched shape drags the correlation down until the match fails
+        (seen on the coloured reference dots beyond 15 % axial strain). The local
+        affine fit of the good neighbours' displacements since frame 0 gives the
+        surface's displacement gradient around each target: the start of all four
+        shape parameters, of which the data then refine those they determine.
+        """
+        tmpl0 = self.t_template == 0
+        good = self.visible & np.isfinite(self.pos).all(axis=1)
+        good &= getattr(self, "trusted", good) & tmpl0
+        if good.sum() < 3:
+            return
+        disp = np.where(good[:, None], self.pos - self.pos0, 0.0)
+        coef, valid = _neighbour_affine(self.pos0, disp, good, self.nbr)
+        grad = coef[:, 1:, :]  # d(dv, du) / d(row, col)
+        nb = np.stack([grad[:, 1, 1], grad[:, 0, 1], grad[:, 1, 0], grad[:, 0, 0]], axis=1)
+        use = tmpl0 & valid & np.isfinite(nb).all(axis=1)
+        self.affine[use] = nb[use]
 
     def _needs_ptv(self, gap, reseeded):
         """Targets that get a PTV estimate before the correlation, ``(n,) bool``.
@@ -848,6 +932,8 @@ class _Run:
         # neighbours could vouch for: the labelled seeds stand in for that check once
         reseeded = getattr(self, "reseeded", False)
         self.reseeded = False
+        if cfg.method == "icgn" and self.nbr is not None and not reseeded:
+            self._shape_from_neighbours()
         pos, zncc, ok, inside, aff, contrast, mean = self._measure(
             img, pred, allx, ptv=self._needs_ptv(gap[:, 0], reseeded)
         )
@@ -922,7 +1008,7 @@ class _Run:
         else:
             upd = np.empty(0, np.int64)
         if upd.size:
-            self._set_templates(img, self.pos, upd)
+            self._set_templates(img, self.pos, upd, t)
             bad_t = upd[~self._template_ok()[upd]]
             if bad_t.size:  # keep tracking, template could not be rebuilt there
                 log.info("frame %d: %d templates could not be rebuilt", t, bad_t.size)
