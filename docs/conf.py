@@ -1,17 +1,66 @@
 """Sphinx configuration for the stereotriax documentation."""
 
+import hashlib
+import json
+import os
 import shutil
 from pathlib import Path
 
 import stereotriax
 
-# The tutorials are the repository's notebooks, copied in at build time.
 _here = Path(__file__).resolve().parent
+_notebooks = _here.parent / "notebooks"
 _tutorials = _here / "tutorials"
-shutil.rmtree(_tutorials, ignore_errors=True)
-_tutorials.mkdir()
-for _nb in sorted((_here.parent / "notebooks").glob("*.ipynb")):
-    shutil.copy(_nb, _tutorials / _nb.name)
+
+# ---------------------------------------------------------------------------------------
+# Tutorials: the repository's notebooks, with their outputs.
+#
+# The notebook tests (tests/test_notebooks.py) execute every notebook once, at the
+# reduced resolution CI affords (STEREOTRIAX_FAST=1), and write the executed copy to
+# docs/tutorials/ stamped with the hash of its source. Here a stamped copy whose hash
+# matches the notebook in notebooks/ is rendered as it is; any other notebook is copied
+# without outputs and myst-nb executes it during this build ("auto" mode executes only
+# notebooks that lack outputs), also under STEREOTRIAX_FAST=1 unless the caller set it.
+# A tutorial page that ends up without outputs fails the build (see _check_outputs).
+# ---------------------------------------------------------------------------------------
+
+
+def notebook_source_hash(path):
+    """SHA-256 of a notebook's cell types and sources (outputs and metadata ignored)."""
+    nb = json.loads(Path(path).read_text(encoding="utf-8"))
+    h = hashlib.sha256()
+    for cell in nb["cells"]:
+        src = cell["source"]
+        h.update(cell["cell_type"].encode())
+        h.update(("".join(src) if isinstance(src, list) else src).encode())
+    return h.hexdigest()
+
+
+def _executed_copy_is_current(source, executed):
+    if not executed.exists():
+        return False
+    try:
+        nb = json.loads(executed.read_text(encoding="utf-8"))
+    except ValueError:
+        return False
+    stamp = nb.get("metadata", {}).get("stereotriax", {}).get("source_sha256")
+    has_outputs = any(c.get("outputs") for c in nb["cells"] if c["cell_type"] == "code")
+    return stamp == notebook_source_hash(source) and has_outputs
+
+
+_tutorials.mkdir(exist_ok=True)
+_sources = sorted(_notebooks.glob("*.ipynb"))
+for _stale in _tutorials.glob("*.ipynb"):
+    if not (_notebooks / _stale.name).exists():
+        _stale.unlink()
+for _nb in _sources:
+    if not _executed_copy_is_current(_nb, _tutorials / _nb.name):
+        shutil.copy(_nb, _tutorials / _nb.name)
+os.environ.setdefault("STEREOTRIAX_FAST", "1")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+# The API stubs are regenerated on every build, so that none outlives its object.
+shutil.rmtree(_here / "generated", ignore_errors=True)
 
 project = "stereotriax"
 author = "stereotriax developers"
@@ -29,23 +78,50 @@ extensions = [
 ]
 
 autosummary_generate = True
+templates_path = ["_templates"]
 autodoc_typehints = "none"
 numpydoc_show_class_members = False
 numpydoc_class_members_toctree = False
 numpydoc_xref_param_type = False
 myst_enable_extensions = ["dollarmath", "colon_fence"]
 
-# Notebooks are executed by CI's notebook step; the docs render them as they are
-# stored, or execute them here when asked (NB_EXECUTE=1).
-import os  # noqa: E402
+nb_execution_mode = "auto"
+nb_execution_timeout = 1200
+nb_execution_raise_on_error = True
+nb_merge_streams = True
 
-nb_execution_mode = "auto" if os.environ.get("NB_EXECUTE") else "off"
-nb_execution_timeout = 600
-
-source_suffix = {".md": "myst-nb", ".ipynb": "myst-nb", ".rst": "restructuredtext"}
+# reStructuredText first: autosummary writes its stubs with the first suffix, and its
+# stubs are reStructuredText (a ".md" stub renders its directives as plain text).
+source_suffix = {".rst": "restructuredtext", ".md": "myst-nb", ".ipynb": "myst-nb"}
 exclude_patterns = ["_build", "**.ipynb_checkpoints"]
 autosummary_ignore_module_all = False
 html_theme = "pydata_sphinx_theme"
 html_title = "stereotriax"
 intersphinx_mapping = {}
 suppress_warnings = ["mystnb.unknown_mime_type"]
+
+
+def _check_outputs(app, doctree):
+    """Fail (a warning, an error under -W) when a tutorial page shows no output."""
+    docname = app.env.docname
+    if not docname.startswith("tutorials/"):
+        return
+    outputs = [
+        node
+        for node in doctree.findall()
+        if "cell_output" in (getattr(node, "get", lambda *_: [])("classes") or [])
+        and node.children
+    ]
+    if not outputs:
+        from sphinx.util import logging
+
+        logging.getLogger(__name__).warning(
+            "tutorial %s has no cell outputs: it was neither executed by the notebook "
+            "tests nor by this build",
+            docname,
+            location=docname,
+        )
+
+
+def setup(app):
+    app.connect("doctree-read", _check_outputs)

@@ -238,7 +238,7 @@ class HybridTracker:
         frame's is untrackable (flash or dark frame) and flagged.
     order : {3, 5}
         B-spline order of the ``"icgn"`` interpolant: cubic (default) measured
-        |bias| <= 0.0025 px on sharp dots (``benchmarks/subpixel.py``), quintic
+        ``|bias|`` <= 0.0025 px on sharp dots (``benchmarks/subpixel.py``), quintic
         <= 0.0012 px at about twice the cost.
     max_iter : int
         IC-GN iteration limit.

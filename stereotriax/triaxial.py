@@ -9,8 +9,8 @@ uses: ``ram_displacement`` (mm) downward positive (shortening the specimen),
 ``volume_change`` (mm3) positive when water leaves the specimen, ``axial_load`` (kN)
 the deviator force measured on the specimen, pressures in kPa.
 
-Formulas (ALGORITHMS.md, "Strain and triaxial quantities"; paper Eq. 7 corrected)
--------------------------------------------------------------------------------
+Formulas (paper Eq. 7 corrected; the Algorithms page of the documentation)
+--------------------------------------------------------------------------
 * ``eps_a = (H0 - H)/H0``, ``eps_v = (V0 - V)/V0``,
   ``eps_r = 1 - sqrt((1 - eps_v)/(1 - eps_a))`` (the paper prints Eq. 7 without the
   ``1 -``), corrected area ``A = A0 (1 - eps_v)/(1 - eps_a)``;
