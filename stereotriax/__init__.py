@@ -10,10 +10,8 @@ first use of their names, and matplotlib or dask only where a plot or a cluster 
 asked for.
 """
 
-from __future__ import annotations
-
-import importlib
-from typing import TYPE_CHECKING
+import importlib as _importlib
+import typing as _typing
 
 from stereotriax._version import __version__
 from stereotriax.errors import (
@@ -67,7 +65,7 @@ __all__ = [
     "triangulate",
 ]
 
-if TYPE_CHECKING:  # pragma: no cover
+if _typing.TYPE_CHECKING:  # pragma: no cover
     from stereotriax.camera import CalibrationReport, PinholeCamera
     from stereotriax.refraction import FlatWindow, RefractiveCell
     from stereotriax.rig import Face, Measurement, Test
@@ -79,11 +77,17 @@ if TYPE_CHECKING:  # pragma: no cover
 
 def __getattr__(name: str):
     if name in _LAZY:
-        value = getattr(importlib.import_module(_LAZY[name]), name)
+        value = getattr(_importlib.import_module(_LAZY[name]), name)
         globals()[name] = value
         return value
     raise AttributeError(f"module 'stereotriax' has no attribute {name!r}")
 
 
 def __dir__():
-    return sorted(set(globals()) | set(_LAZY))
+    """The public names only (``__all__``); submodules import as usual."""
+    return sorted(__all__)
+
+
+# the import machinery binds each imported submodule as an attribute: the private ones
+# are no part of the interface
+del _version  # noqa: F821

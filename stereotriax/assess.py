@@ -20,7 +20,14 @@ from collections.abc import Sequence
 import numpy as np
 import xarray as xr
 
-__all__ = ["accuracy", "displacements", "move_displacements", "precision", "relative_to"]
+__all__ = [
+    "accuracy",
+    "adjacent_average",
+    "displacements",
+    "move_displacements",
+    "precision",
+    "relative_to",
+]
 
 _AXES = ("x", "y", "z")
 
@@ -99,6 +106,93 @@ def relative_to(disp: xr.Dataset, target) -> xr.Dataset:
         out = disp - disp.sel(target=target).drop_vars("target", errors="ignore")
     for name in out.data_vars:
         out[name].attrs = {**disp[name].attrs, "relative_to_target": str(target)}
+    return out
+
+
+def adjacent_average(disp: xr.Dataset, *, size: int = 2, stride: int | None = None) -> xr.Dataset:
+    """Average displacements over blocks of adjacent targets, as the paper's Fig. 7(f).
+
+    The paper averages the relative ``dZ`` of four adjacent targets (a 2 x 2 block of
+    the grid) and finds a smaller scatter than for a single target: a strain over a
+    wider domain is resolved better than one target's displacement.
+
+    Parameters
+    ----------
+    disp : xarray.Dataset
+        Displacements over ``target`` (and any other dims, e.g. ``time``), from
+        :func:`displacements` or :func:`relative_to`, with ``row`` and ``col``
+        coordinates over ``target`` (the grid labels, :doc:`/conventions`).
+    size : int, optional
+        Block side in targets: ``size * size`` targets per block (2: the paper's four).
+    stride : int, optional
+        Step between blocks in rows and columns; default ``size`` (blocks do not share
+        targets, so their scatters are independent). 1 gives every overlapping block.
+
+    Returns
+    -------
+    xarray.Dataset
+        Every data variable of ``disp`` (e.g. ``dx``, ``dy``, ``dz``, mm) averaged over
+        each complete block, over the dims of ``disp`` with ``target`` replaced by
+        ``block``; coordinates ``row`` and ``col`` (int, the block's lowest row and
+        column label). A block takes the mean of all its targets: NaN if any of them
+        is NaN. Blocks with a label missing from ``disp`` are left out.
+
+    Raises
+    ------
+    ValueError
+        ``disp`` has no ``target`` dimension or no ``row``/``col`` coordinates over it,
+        ``size`` or ``stride`` is not a positive integer, or no complete block exists.
+
+    Examples
+    --------
+    >>> import numpy as np, xarray as xr
+    >>> rows, cols = np.divmod(np.arange(16), 4)
+    >>> disp = xr.Dataset(
+    ...     {"dz": ("target", np.arange(16.0))},
+    ...     coords={"row": ("target", rows), "col": ("target", cols)},
+    ... )
+    >>> blocks = adjacent_average(disp)
+    >>> blocks["dz"].values.tolist(), blocks["row"].values.tolist()
+    ([2.5, 4.5, 10.5, 12.5], [0, 0, 2, 2])
+    """
+    if not isinstance(disp, xr.Dataset) or "target" not in disp.dims:
+        raise ValueError("disp must be an xarray.Dataset with a 'target' dimension")
+    for c in ("row", "col"):
+        if c not in disp.coords or disp[c].dims != ("target",):
+            raise ValueError(
+                f"disp needs a {c!r} coordinate over 'target' (the grid labels); "
+                "keep the row and col coordinates of the points when taking displacements"
+            )
+    stride = size if stride is None else stride
+    for name, value in (("size", size), ("stride", stride)):
+        if not isinstance(value, int | np.integer) or value < 1:
+            raise ValueError(f"{name} must be a positive integer; got {value!r}")
+    rows = disp["row"].values.astype(int)
+    cols = disp["col"].values.astype(int)
+    index = {(r, c): k for k, (r, c) in enumerate(zip(rows, cols, strict=True))}
+    r0, c0 = rows.min(), cols.min()
+    members, corners = [], []
+    for r in range(r0, rows.max() - size + 2, stride):
+        for c in range(c0, cols.max() - size + 2, stride):
+            block = [index.get((r + i, c + j)) for i in range(size) for j in range(size)]
+            if None not in block:
+                members.append(block)
+                corners.append((r, c))
+    if not members:
+        raise ValueError(
+            f"no complete {size} x {size} block of adjacent targets among "
+            f"{disp.sizes['target']} targets"
+        )
+    take = xr.DataArray(np.asarray(members), dims=("block", "member"))
+    out = disp.drop_vars(["row", "col"]).isel(target=take).mean("member", skipna=False)
+    corners = np.asarray(corners)
+    out = out.assign_coords(row=("block", corners[:, 0]), col=("block", corners[:, 1]))
+    for name in out.data_vars:
+        out[name].attrs = {
+            **disp[name].attrs,
+            "cell_methods": f"target: mean over {size} x {size} adjacent targets",
+        }
+    out.attrs["block_size"] = int(size)
     return out
 
 

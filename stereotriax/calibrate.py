@@ -1,6 +1,6 @@
 """Camera calibration from targets, chessboards and circle grids.
 
-Two paths, as the paper and ALGORITHMS.md prescribe:
+Two paths, as the paper (Eq. 3, Fig. 3c) and :doc:`/algorithms` prescribe:
 
 * **From targets** (:func:`calibrate_from_targets`): the numbered targets of one
   image of a calibration sheet (on the cell's outer surface, paper Fig. 3c) or of
@@ -424,7 +424,7 @@ def calibrate_from_targets(
 
     Notes
     -----
-    Paper Eq. (3) (DLT, p34 = 1) then reprojection refinement (ALGORITHMS.md,
+    Paper Eq. (3) (DLT, p34 = 1) then reprojection refinement (:doc:`/algorithms`,
     "Calibration"). Calibrate in air, on a sheet on the cell's outer surface, and
     model the cell explicitly (a DLT through the cell cannot absorb refraction).
     """

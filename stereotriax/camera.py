@@ -156,7 +156,7 @@ def _rq_split(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
     Notes
     -----
-    ALGORITHMS.md, "Calibration": ``M = P[:, :3]``; negate all of ``P`` if
+    Eq. 3; :doc:`/algorithms`, "Calibration": ``M = P[:, :3]``; negate all of ``P`` if
     ``det(M) < 0``; RQ; ``D = diag(sign(diag K))``, ``K <- K D``, ``R <- D R``;
     ``t = K^-1 p4`` before dividing K by K33.
     """
@@ -596,7 +596,7 @@ class PinholeCamera:
 
         Notes
         -----
-        ALGORITHMS.md, "Calibration", decomposition order and sign fixes.
+        Paper Eq. 3; :doc:`/algorithms`, "Calibration", decomposition order and sign fixes.
         """
         P = np.asarray(P, dtype=float)
         if P.shape != (3, 4) or not np.all(np.isfinite(P)):
@@ -635,7 +635,7 @@ class PinholeCamera:
 
         Notes
         -----
-        Paper Eq. 3 solved as in ALGORITHMS.md: homogeneous SVD on Hartley-normalised
+        Paper Eq. 3 solved as in :doc:`/algorithms`: homogeneous SVD on Hartley-normalised
         coordinates (2D mean distance sqrt(2), 3D sqrt(3)), then denormalised and
         scaled to ``p34 = 1``; RQ split with the sign fixes (:meth:`from_P`).
         """
@@ -798,7 +798,7 @@ class PinholeCamera:
 
         Notes
         -----
-        ALGORITHMS.md, "Calibration/Refinement": ``least_squares(method="trf")`` over
+        :doc:`/algorithms`, "Calibration": ``least_squares(method="trf")`` over
         (fx, fy, cx, cy[, dist], rotation vector, t). Standard errors come from the
         unweighted Jacobian at the solution (central differences), scaled by the
         residual variance. ``fx`` correlates with ``t_z`` and ``k1`` with ``k2``: the

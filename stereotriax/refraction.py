@@ -86,7 +86,7 @@ def _refract(d: np.ndarray, n: np.ndarray, eta) -> tuple[np.ndarray, np.ndarray]
 
     Notes
     -----
-    ALGORITHMS.md, "Refraction through the cell": ``cos_i = -n . d``,
+    Eq. 6; :doc:`/algorithms`, "Refraction": ``cos_i = -n . d``,
     ``k = 1 - eta^2 (1 - cos_i^2)``, ``t = eta d + (eta cos_i - sqrt(k)) n``.
     The refracted ray lies in the plane of ``d`` and ``n`` and satisfies
     ``n1 sin(theta_i) = n2 sin(theta_t)``.
@@ -645,8 +645,8 @@ class RefractiveCell:
 
     The paper's section "Stereo-matching and 3D reconstruction" traces the ray
     ``i0`` of Eq. (5) through the two interfaces (``i1``, ``i2``) with Snell's law;
-    the water ray ``(X_w2, i2)`` then enters Eq. (6). See ALGORITHMS.md,
-    "Refraction through the cell".
+    the water ray ``(X_w2, i2)`` then enters Eq. (6). See :doc:`/algorithms`,
+    "Refraction".
 
     Examples
     --------
@@ -740,7 +740,7 @@ class RefractiveCell:
         Notes
         -----
         Vector Snell's law at the outer (air -> wall) and the inner (wall -> water)
-        surface, both with the outward radial normal (ALGORITHMS.md). The paper's
+        surface, both with the outward radial normal (:doc:`/algorithms`). The paper's
         Eq. (5) omits the rotation of the pixel ray into the world frame (a
         misprint): the direction is ``R^T K^-1 [u v 1]^T``, which
         ``PinholeCamera.rays`` returns.
@@ -789,7 +789,7 @@ class RefractiveCell:
         Notes
         -----
         Forward projection has no closed form; Newton's method on the two normalised
-        image coordinates from the pinhole guess (ALGORITHMS.md), see
+        image coordinates from the pinhole guess (:doc:`/algorithms`), see
         ``_solve_project``. The ray traced back from the returned pixel passes
         through the point.
         """
@@ -845,7 +845,7 @@ class FlatWindow:
     Notes
     -----
     The multimedia model of Maas (1995) as in OpenPTV: rays refract at two parallel
-    planes (vector Snell's law, ALGORITHMS.md). ``trace`` returns the rays in the
+    planes (vector Snell's law, :doc:`/algorithms`). ``trace`` returns the rays in the
     water starting on the water-side surface ``point - thickness * normal``.
 
     Examples

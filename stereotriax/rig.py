@@ -335,6 +335,7 @@ class Test:
             lo, hi = bounds[k]
             if session is None:  # the first chunk starts the session on frame 0
                 session = self.tracker.session(frames[0], start)
+                session.label = f"tracking {name}"  # the progress bar names the camera
                 part = xr.concat(
                     [session.first(times[0]), session.advance(frames[1:hi], times[1:hi])],
                     "time",
@@ -456,6 +457,7 @@ class Test:
                     jobs[cam] = [run(self._track_camera, cam, frames, start, times, ckpt)]
                     continue
                 session0 = self.tracker.session(frames[0], start)
+                session0.label = f"tracking {cam}"
                 jobs[cam] = []
                 for k, lo in enumerate(range(0, len(frames), self.chunk)):
                     hi = min(len(frames), lo + self.chunk)

@@ -439,7 +439,7 @@ def fit_axis(points: xr.Dataset, *, method: str = "circle", reference=0) -> xr.D
     Notes
     -----
     The paper (Case L) found nominal radial strain corrupted by a translating
-    specimen; radii about this fitted axis remove that (ALGORITHMS.md, strain).
+    specimen; radii about this fitted axis remove that (:doc:`/algorithms`, Strains).
     """
     points = _check_points(points)
     check_choice("method", method, _AXIS_METHODS)

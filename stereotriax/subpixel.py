@@ -5,7 +5,7 @@ Every kernel works on a *stack* of small windows, one per target, shaped
 Python loop over targets. Coordinates inside a window are ``(row, col)`` with pixel
 centres at integers (OpenCV's convention), ``row`` = image ``v``, ``col`` = image ``u``.
 
-The three estimators, from the cheapest to the most precise (ALGORITHMS.md,
+The three estimators, from the cheapest to the most precise (:doc:`/algorithms`,
 "Sub-pixel localisation"):
 
 * :func:`ptv_centroids`: binarise each window at its local mid level and take the
@@ -652,7 +652,7 @@ def icgn(
     Directions that the reference does not determine (the rotation of a round dot)
     get no step. The warp is composed ``W(p) <- W(p) o W(dp)^-1``. All the targets
     iterate together (a batched Gauss-Newton); converged targets drop out.
-    ALGORITHMS.md, "Sub-pixel localisation".
+    :doc:`/algorithms`, "Sub-pixel localisation".
     """
     n, h, w = coeffs.shape
     p = np.array(p0, dtype=np.float64).reshape(n, 6)
@@ -893,7 +893,7 @@ def cramer_rao_bound(sum_grad2, sigma: float, *, images: int = 2):
 
     ``sigma_u >= sqrt(images) * sigma / sqrt(sum f_x^2)``; ``images=1`` for a known
     noise-free pattern, ``images=2`` for DIC between two noisy images
-    (ALGORITHMS.md, "The noise limit").
+    (:doc:`/algorithms`, "The noise bound").
     """
     return np.sqrt(images) * sigma / np.sqrt(np.asarray(sum_grad2, dtype=np.float64))
 

@@ -551,7 +551,8 @@ class TrackingSession:
         if with_first:
             u[0], v[0], zn[0], st[0] = self._first
             k0 = 1
-        bar = tqdm(indices, disable=not self.tracker.progress, desc="tracking", unit="frame")
+        desc, quiet = getattr(self, "label", "tracking"), not self.tracker.progress or not indices
+        bar = tqdm(indices, disable=quiet, desc=desc, unit="frame")
         for k, i in enumerate(bar, start=k0):
             img = src[i]
             if img.shape != self.shape:

@@ -116,7 +116,7 @@ def _ray_least_squares(c: np.ndarray, d: np.ndarray, w: np.ndarray) -> np.ndarra
 
     Origins ``c (N, 3, n)`` and unit directions ``d (N, 3, n)``, component-major and
     zero where unused, weights ``w (N, n)`` ``-> X (3, n)``:
-    ``X = [sum w (I - d d^T)]^-1 sum w (I - d d^T) c`` (ALGORITHMS.md, Triangulation).
+    ``X = [sum w (I - d d^T)]^-1 sum w (I - d d^T) c`` (Eq. 6; :doc:`/algorithms`).
     """
     n = c.shape[2]
     A = np.zeros((6, n))
@@ -225,7 +225,7 @@ def triangulate(
     Without a cell: the linear form of the paper's Eq. 4 generalised to N views
     (rows ``u p3 - p1``, ``v p3 - p2`` on distortion-free coordinates, each row scaled
     to unit norm), solved as 3x3 normal equations. With a cell: the ray least squares of Eq. 6,
-    ``X = [sum(I - d d^T)]^-1 sum (I - d d^T) c`` with unit ``d`` (ALGORITHMS.md).
+    ``X = [sum(I - d d^T)]^-1 sum (I - d d^T) c`` with unit ``d`` (:doc:`/algorithms`).
     Views with NaN pixels or rays whose status is not ``ok`` are skipped while two
     or more remain; otherwise the point is NaN with status ``too_few_views``.
     A point that lies behind a camera (or, through a cell, before a ray enters the

@@ -64,7 +64,7 @@ def undrained_radial_strain(eps_a):
     """Nominal radial strain of a uniform constant-volume cylinder.
 
     ``(1 - eps_a)(1 - eps_r)^2 = 1  ->  eps_r = 1 - 1/sqrt(1 - eps_a)`` (negative in
-    compression: the specimen bulges). Notes: ALGORITHMS.md, global strains with
+    compression: the specimen bulges). Notes: :doc:`/algorithms`, global strains with
     ``eps_v = 0``.
     """
     return 1.0 - 1.0 / np.sqrt(1.0 - np.asarray(eps_a, dtype=np.float64))

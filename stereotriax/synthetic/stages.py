@@ -21,7 +21,7 @@ Mechanics
   anisotropy ratio ``k`` (1: isotropic strain), solved exactly from
   ``(1 - eps_a)(1 - k eps_a)^2 = 1 - eps_v``.
 * Strains are nominal, compression positive, relative to the stage start (as in the
-  paper). Global ``eps_r`` is the area-equivalent one, ALGORITHMS.md:
+  paper). Global ``eps_r`` is the area-equivalent one (:doc:`/algorithms`):
   ``eps_r = 1 - sqrt((1 - eps_v)/(1 - eps_a))`` (the paper's Eq. 7 with its misprint
   corrected).
 
@@ -120,7 +120,7 @@ class ModifiedHyperbola:
 
     Notes
     -----
-    ALGORITHMS.md, "Strain and triaxial quantities": ``E/E0 = 1/(1+(e/e_ref)^a)``.
+    :doc:`/algorithms`, "Global strains and stiffness": ``E/E0 = 1/(1+(e/e_ref)^a)``.
     ``q = E_sec eps`` in kPa (``E_sec`` in MPa times 1000); ``q`` is odd in ``eps``.
     """
 
