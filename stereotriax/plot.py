@@ -25,11 +25,15 @@ def strain_map(
     variable: str = "eps_a",
     *,
     time=-1,
+    face: str | None = None,
     ax=None,
     radius: float | None = None,
-    cmap: str = "viridis",
+    cmap: str | None = None,
     vmin: float | None = None,
     vmax: float | None = None,
+    centre=None,
+    noise: float | None = None,
+    title: str | None = None,
 ):
     """Map one strain component on the unrolled specimen surface (paper Figs. 12, 18).
 
@@ -37,46 +41,100 @@ def strain_map(
     ----------
     strains
         Output of :meth:`stereotriax.strain.StrainMesh.strains`: ``variable`` over
-        ``(time, [face,] element)`` with coordinates ``Y0`` and ``theta0``.
+        ``(time, [face,] element)`` with coordinates ``Y0`` and ``theta0`` (and
+        ``row``, ``col`` of the elements, used to fill only between neighbours).
     variable
         ``"eps_a"``, ``"eps_r"``, ``"eps_theta"`` or any other element variable.
     time
         Position along ``time`` to show (default: the last frame).
+    face
+        The face to show, when ``strains`` has a ``face`` dimension (default: all of
+        them, which suits one face).
     radius
-        If given, the horizontal axis is the arc length ``radius * theta0`` in mm;
-        otherwise the angle in degrees. Angles are unrolled about the mean direction
-        of the elements shown, so a face never splits at the +/- pi seam.
+        If given, the horizontal axis is the arc length ``radius * (theta0 - centre)``
+        in mm, measured from the centre of the face shown; otherwise the angle from
+        that centre in degrees. The centre is the mean direction of the elements, so a
+        face never splits at the +/- pi seam.
+    cmap
+        Colour map; default ``"RdBu_r"`` (diverging) with ``centre``, else
+        ``"viridis"``.
+    vmin, vmax
+        Colour limits in per cent (shared limits give shared contour levels, so panels
+        compare at a glance). They override ``centre``.
+    centre : None, "mean" or float
+        Centre the colour scale: on the mean of the map (``"mean"``) or on a value (a
+        fraction, as the strains). The half-range is the larger of four times
+        ``noise`` and the 98th percentile of the deviations from the centre, so a map
+        whose variations are within the noise shows pale colours, not stripes.
+    noise
+        The measured noise of one element's ``variable`` (standard deviation, a
+        fraction, e.g. from stationary frames or from the strain precision of a test);
+        stated in the figure and marked on the colour bar as +/- one standard
+        deviation about the centre.
+    title
+        Axes title. Default: the variable's long name, the face, the stage (``stage``
+        attribute, if any) and the time (``elapsed`` seconds or the ``time`` value).
 
     Returns
     -------
     matplotlib.axes.Axes
+
+    Examples
+    --------
+    The call for a stage's last frame, with the noise measured on a stationary series::
+
+        plot.strain_map(m.strains, "eps_a", face="front", radius=37.5, centre="mean",
+                        noise=float(sd), title="axial strain, front face, shearing, 12 h")
     """
     if variable not in strains:
         raise KeyError(f"{variable!r} is not in the strains Dataset: {list(strains.data_vars)}")
+    if isinstance(centre, str) and centre != "mean":
+        raise ValueError(f"centre must be None, 'mean' or a number; got {centre!r}")
+    if noise is not None and not (np.isfinite(noise) and noise >= 0):
+        raise ValueError(f"noise must be a non-negative strain (a fraction); got {noise!r}")
     ax = _axes(ax)
     frame = strains.isel(time=time) if "time" in strains[variable].dims else strains
-    value = np.ravel(100.0 * frame[variable].values)
-    y0 = np.ravel(np.broadcast_to(frame["Y0"].values, frame[variable].shape))
-    th = np.ravel(np.broadcast_to(frame["theta0"].values, frame[variable].shape))
+    if face is not None:
+        if "face" not in frame.dims:
+            raise ValueError(f"face={face!r} given but the strains have no 'face' dimension")
+        frame = frame.sel(face=[face])
+    da = frame[variable]
+    value = np.ravel(100.0 * da.values)
+    y0 = np.ravel(np.broadcast_to(frame["Y0"].values, da.shape))
+    th = np.ravel(np.broadcast_to(frame["theta0"].values, da.shape))
+    lattice = None
+    if "row" in frame.coords and "col" in frame.coords:
+        lattice = np.stack(
+            [
+                np.ravel(np.broadcast_to(frame["row"].values, da.shape)),
+                np.ravel(np.broadcast_to(frame["col"].values, da.shape)),
+            ],
+            axis=-1,
+        )
     ok = np.isfinite(value) & np.isfinite(y0) & np.isfinite(th)
     # unroll about the mean direction of the elements shown, so that a face centred
-    # on theta = pi (the front) does not split at the +/- pi seam
-    centre = np.angle(np.mean(np.exp(1j * th[ok]))) if ok.any() else 0.0
-    th = (th - centre + np.pi) % (2 * np.pi) - np.pi + centre
+    # on theta = pi (the front) does not split at the +/- pi seam, and measure from it
+    mid = np.angle(np.mean(np.exp(1j * th[ok]))) if ok.any() else 0.0
+    th = (th - mid + np.pi) % (2 * np.pi) - np.pi
     horizontal = radius * th if radius is not None else np.degrees(th)
+    mean = float(np.mean(value[ok])) if ok.any() else np.nan
+    if centre is not None and vmin is None and vmax is None and ok.any():
+        c = mean if centre == "mean" else 100.0 * float(centre)
+        half = float(np.percentile(np.abs(value[ok] - c), 98))
+        if noise is not None:
+            half = max(half, 4 * 100.0 * noise)
+        half = half if half > 0 else 1e-6
+        vmin, vmax = c - half, c + half
+    cmap = cmap or ("RdBu_r" if centre is not None else "viridis")
+    long_name = strains[variable].attrs.get("long_name", variable)
     if ok.sum() >= 3:
-        # shared limits give shared contour levels, so panels compare at a glance
         levels = 20
         if vmin is not None and vmax is not None:
             levels = np.linspace(vmin, vmax, 21)
         from matplotlib.tri import Triangulation
 
         tri = Triangulation(horizontal[ok], y0[ok])
-        # drop the long, thin triangles Delaunay adds along the hull: they would paint
-        # strain where there is no element
-        xy = np.stack([tri.x, tri.y], axis=1)[tri.triangles]  # (n_tri, 3, 2)
-        edges = np.linalg.norm(xy - np.roll(xy, 1, axis=1), axis=2).max(axis=1)
-        tri.set_mask(edges > 2.5 * np.median(edges))
+        tri.set_mask(_gap_triangles(tri, None if lattice is None else lattice[ok]))
         art = ax.tricontourf(
             tri,
             value[ok],
@@ -87,13 +145,95 @@ def strain_map(
             extend="both" if vmin is not None and vmax is not None else "neither",
         )
         ax.plot(horizontal[ok], y0[ok], "k.", ms=1.5, alpha=0.4)
-        ax.figure.colorbar(
-            art, ax=ax, label=f"{strains[variable].attrs.get('long_name', variable)} (%)"
-        )
-    ax.set_xlabel("arc length (mm)" if radius is not None else "angle about the axis (deg)")
+        bar = ax.figure.colorbar(art, ax=ax, label=f"{long_name} (%)")
+        if vmin is not None and vmax is not None:
+            bar.set_ticks(np.linspace(vmin, vmax, 5), labels=[
+                f"{t:.3g}" for t in np.linspace(vmin, vmax, 5)
+            ])  # fmt: skip
+        if noise is not None:
+            c = mean if centre in (None, "mean") else 100.0 * float(centre)
+            for level in (c - 100.0 * noise, c + 100.0 * noise):
+                bar.ax.axhline(level, color="k", lw=1.0, ls="--")
+        note = f"face mean {mean:.3g} %"
+        if noise is not None:
+            note += f", noise +/-{100.0 * noise:.2g} % (1 sd, dashed on the scale)"
+        ax.text(
+            0.01, 0.01, note, transform=ax.transAxes, fontsize=8, va="bottom",
+            bbox={"facecolor": "white", "alpha": 0.8, "lw": 0},
+        )  # fmt: skip
+    ax.set_xlabel(
+        "arc length from the face centre (mm)"
+        if radius is not None
+        else "angle from the face centre (deg)"
+    )
     ax.set_ylabel("initial height Y0 (mm)")
-    ax.set_title(f"{variable} at time index {time}")
+    ax.set_title(title if title is not None else _default_title(frame, long_name, face, time))
     return ax
+
+
+def _default_title(frame: xr.Dataset, long_name: str, face, time) -> str:
+    parts = [long_name]
+    faces = [face] if face is not None else list(np.atleast_1d(frame.coords.get("face", [])))
+    if len(faces) == 1:
+        parts.append(f"{faces[0]} face")
+    if frame.attrs.get("stage"):
+        parts.append(str(frame.attrs["stage"]))
+    if "elapsed" in frame.coords and frame["elapsed"].size == 1:
+        parts.append(_elapsed(float(frame["elapsed"])))
+    elif "time" in frame.coords and frame["time"].size == 1:
+        t = frame["time"].values
+        if np.issubdtype(t.dtype, np.datetime64):
+            parts.append(str(np.datetime_as_string(t, unit="m")).replace("T", " "))
+        else:
+            parts.append(_elapsed(float(t)))
+    else:
+        parts.append(f"frame {time}")
+    return ", ".join(parts)
+
+
+def _elapsed(seconds: float) -> str:
+    if abs(seconds) >= 7200:
+        return f"t = {seconds / 3600:.3g} h"
+    if abs(seconds) >= 120:
+        return f"t = {seconds / 60:.3g} min"
+    return f"t = {seconds:.3g} s"
+
+
+def _unwrap_columns(col: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Column labels made consecutive across a wrap (e.g. ... 46, 47, 0, 1 ...).
+
+    Global column labels count round the perimeter and restart inside a face; ordered
+    by position, each step between present labels is taken modulo the label range.
+    """
+    labels = np.unique(col)
+    if labels.size < 2:
+        return col
+    order = labels[np.argsort([np.mean(x[col == c]) for c in labels])]
+    n = int(labels.max() - labels.min() + 1)
+    steps = np.diff(order) % n
+    unwrapped = dict(zip(order, np.concatenate([[0], np.cumsum(steps)]), strict=True))
+    return np.array([unwrapped[c] for c in col])
+
+
+def _gap_triangles(tri, lattice) -> np.ndarray:
+    """Mask of Delaunay triangles that bridge a gap between elements, (n_tri,) bool.
+
+    With the elements' ``(row, col)`` labels a triangle is kept only if its three
+    corners are lattice neighbours (labels differ by at most one), so the filled area
+    is the union of the cells between element centres: straight edges along rows and
+    columns, a missing element a clean hole, no slivers along the hull. Without labels,
+    triangles with an edge longer than 2.5 times the median longest edge are dropped.
+    """
+    corners = tri.triangles
+    if lattice is not None:
+        lattice = np.array(lattice, dtype=np.int64)
+        lattice[:, 1] = _unwrap_columns(lattice[:, 1], tri.x)
+        lab = lattice[corners]  # (n_tri, 3, 2)
+        spread = lab.max(axis=1) - lab.min(axis=1)
+        return (spread > 1).any(axis=1)
+    xy = np.stack([tri.x, tri.y], axis=1)[corners]  # (n_tri, 3, 2)
+    edges = np.linalg.norm(xy - np.roll(xy, 1, axis=1), axis=2).max(axis=1)
+    return edges > 2.5 * np.median(edges)
 
 
 def displacement_profile(disp: xr.DataArray, *, times=None, ax=None, label: str = "dy"):

@@ -27,7 +27,7 @@ def _strains():
 
 def test_strain_map_draws_a_filled_contour(tmp_path):
     ax = plot.strain_map(_strains(), radius=37.5)
-    assert ax.get_xlabel() == "arc length (mm)"
+    assert ax.get_xlabel() == "arc length from the face centre (mm)"
     assert ax.collections, "nothing was drawn"
     ax.figure.savefig(tmp_path / "map.png")
     assert (tmp_path / "map.png").stat().st_size > 1000
@@ -63,3 +63,78 @@ def test_strain_map_shares_levels_when_limits_are_given():
     levels = ax.collections[0].levels
     assert levels[0] == pytest.approx(0.0) and levels[-1] == pytest.approx(0.2)
     plt.close("all")
+
+
+def _lattice_strains(n_rows=12, n_cols=8, col0=0, wrap=None, noise=0.0, rng=None):
+    """Element strains on a regular (row, col) lattice; cols may wrap like global labels."""
+    r, c = np.meshgrid(np.arange(n_rows), np.arange(n_cols), indexing="ij")
+    th = np.pi + 0.1 * (c.ravel() - n_cols / 2)  # a front face, across the +/- pi seam
+    th = (th + np.pi) % (2 * np.pi) - np.pi
+    col = c.ravel() + col0
+    if wrap is not None:
+        col = col % wrap
+    eps = 3e-3 + (noise * rng.standard_normal(r.size) if noise else np.zeros(r.size))
+    return xr.Dataset(
+        {
+            "eps_a": (
+                ("time", "face", "element"),
+                np.stack([0 * eps, eps])[:, None, :],
+                {"long_name": "axial strain", "units": "1"},
+            )
+        },
+        coords={
+            "time": [0.0, 5400.0],
+            "face": ["front"],
+            "Y0": (("face", "element"), 10.0 + 10.0 * r.ravel()[None]),
+            "theta0": (("face", "element"), th[None]),
+            "row": ("element", r.ravel()),
+            "col": ("element", col),
+        },
+    )
+
+
+def test_strain_map_title_names_face_and_time_and_arc_is_centred():
+    ax = plot.strain_map(_lattice_strains(), face="front", radius=37.5)
+    assert ax.get_title() == "axial strain, front face, t = 90 min"
+    x, _ = ax.lines[0].get_data()
+    assert abs(np.mean(x)) < 1e-9 * 37.5 + 0.2  # arc length measured from the face centre
+    assert ax.get_xlabel() == "arc length from the face centre (mm)"
+    ax2 = plot.strain_map(_lattice_strains(), face="front", title="custom")
+    assert ax2.get_title() == "custom"
+    plt.close("all")
+
+
+def test_strain_map_centres_the_scale_on_the_mean_and_states_the_noise(rng):
+    noise = 2e-4
+    ds = _lattice_strains(noise=noise, rng=rng)
+    ax = plot.strain_map(ds, face="front", centre="mean", noise=noise)
+    levels = ax.collections[0].levels
+    mean = 100 * float(ds["eps_a"].isel(time=-1).mean())
+    assert (levels[0] + levels[-1]) / 2 == pytest.approx(mean, abs=1e-9)
+    # the half-range is at least four noise sd: noise alone stays in the pale middle
+    assert levels[-1] - mean >= 4 * 100 * noise - 1e-12
+    texts = " ".join(t.get_text() for t in ax.texts)
+    assert "noise +/-0.02 %" in texts and f"face mean {mean:.3g} %" in texts
+    with pytest.raises(ValueError, match="centre must be"):
+        plot.strain_map(ds, centre="median")
+    plt.close("all")
+
+
+def test_strain_map_fills_between_neighbours_only_even_across_a_label_wrap():
+    from matplotlib.tri import Triangulation
+
+    for ds in (_lattice_strains(), _lattice_strains(col0=44, wrap=48)):
+        th = ds["theta0"].values.ravel()
+        th = th % (2 * np.pi) - np.pi  # the angle from the face centre (pi)
+        tri = Triangulation(37.5 * th, ds["Y0"].values.ravel())
+        lattice = np.stack([ds["row"].values, ds["col"].values], axis=-1)
+        assert not plot._gap_triangles(tri, lattice).any()  # a full lattice: no notch
+    # one element missing: the triangles touching the hole's far side bridge a gap
+    ds = _lattice_strains()
+    keep = np.ones(ds.sizes["element"], bool)
+    keep[5 * 8 + 3] = False
+    th = ds["theta0"].values.ravel()[keep] % (2 * np.pi) - np.pi
+    tri = Triangulation(37.5 * th, ds["Y0"].values.ravel()[keep])
+    lattice = np.stack([ds["row"].values[keep], ds["col"].values[keep]], axis=-1)
+    masked = plot._gap_triangles(tri, lattice)
+    assert 0 < masked.sum() <= 4
