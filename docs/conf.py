@@ -1,14 +1,17 @@
 """Sphinx configuration for the stereotriax documentation."""
 
-import hashlib
 import json
 import os
 import shutil
+import sys
 from pathlib import Path
 
 import stereotriax
 
 _here = Path(__file__).resolve().parent
+sys.path.insert(0, str(_here))
+from nbstamp import notebook_source_hash  # noqa: E402
+
 _notebooks = _here.parent / "notebooks"
 _tutorials = _here / "tutorials"
 
@@ -23,17 +26,6 @@ _tutorials = _here / "tutorials"
 # notebooks that lack outputs), also under STEREOTRIAX_FAST=1 unless the caller set it.
 # A tutorial page that ends up without outputs fails the build (see _check_outputs).
 # ---------------------------------------------------------------------------------------
-
-
-def notebook_source_hash(path):
-    """SHA-256 of a notebook's cell types and sources (outputs and metadata ignored)."""
-    nb = json.loads(Path(path).read_text(encoding="utf-8"))
-    h = hashlib.sha256()
-    for cell in nb["cells"]:
-        src = cell["source"]
-        h.update(cell["cell_type"].encode())
-        h.update(("".join(src) if isinstance(src, list) else src).encode())
-    return h.hexdigest()
 
 
 def _executed_copy_is_current(source, executed):
@@ -56,8 +48,9 @@ for _stale in _tutorials.glob("*.ipynb"):
 for _nb in _sources:
     if not _executed_copy_is_current(_nb, _tutorials / _nb.name):
         shutil.copy(_nb, _tutorials / _nb.name)
+for _helper in _notebooks.glob("*.py"):  # modules the notebooks import
+    shutil.copy(_helper, _tutorials / _helper.name)
 os.environ.setdefault("STEREOTRIAX_FAST", "1")
-os.environ.setdefault("MPLBACKEND", "Agg")
 
 # The API stubs are regenerated on every build, so that none outlives its object.
 shutil.rmtree(_here / "generated", ignore_errors=True)
@@ -93,7 +86,7 @@ nb_merge_streams = True
 # reStructuredText first: autosummary writes its stubs with the first suffix, and its
 # stubs are reStructuredText (a ".md" stub renders its directives as plain text).
 source_suffix = {".rst": "restructuredtext", ".md": "myst-nb", ".ipynb": "myst-nb"}
-exclude_patterns = ["_build", "**.ipynb_checkpoints"]
+exclude_patterns = ["_build", "**.ipynb_checkpoints", "tutorials/_cache"]
 autosummary_ignore_module_all = False
 html_theme = "pydata_sphinx_theme"
 html_title = "stereotriax"

@@ -148,7 +148,8 @@ def test_tutorial_without_outputs_fails_the_build(tmp_path):
     """The guard in docs/conf.py: a tutorial page with no output fails a -W build."""
     (tmp_path / "docs").mkdir()
     (tmp_path / "notebooks").mkdir()
-    (tmp_path / "docs" / "conf.py").write_text((DOCS / "conf.py").read_text(encoding="utf-8"))
+    for name in ("conf.py", "nbstamp.py"):
+        (tmp_path / "docs" / name).write_text((DOCS / name).read_text(encoding="utf-8"))
     (tmp_path / "docs" / "index.md").write_text(
         "# t\n\n```{toctree}\n:glob:\n\ntutorials/*\n```\n", encoding="utf-8"
     )

@@ -1,0 +1,76 @@
+"""The relative scatter the image pipeline measures on stationary targets (notebook 03).
+
+Notebooks 06-09 follow whole test stages of hundreds of photographs, too many to
+render and track in CI. They take the synthetic laboratory's ground-truth points and
+add measurement error; this module measures that error through the images, with the
+chain of notebook 03: a stationary dummy in the water-filled cell rendered for the
+Front pair, photographed ``n_frames`` times through ``CameraNoise.paper()``, tracked by
+``HybridTracker("icgn")``, triangulated through the cell and summarised by
+``assess.precision`` (displacements relative to the central target, raw).
+
+The result is cached in ``_cache/`` beside this file, keyed by its arguments, so that
+the four notebooks measure it once per checkout.
+"""
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import xarray as xr
+
+from stereotriax import assess, triangulate
+from stereotriax.rig import match_views
+from stereotriax.synthetic.noise import CameraNoise
+from stereotriax.synthetic.render import render
+from stereotriax.synthetic.rig import dummy_cylinder, paper_rig
+from stereotriax.targets import TargetGrid
+from stereotriax.tracking import HybridTracker
+
+CACHE = Path(__file__).resolve().parent / "_cache"
+
+
+def relative_scatter(scale=0.25, n_frames=15, seed=3):
+    """Standard deviation (mm) of displacements relative to one target, per world axis.
+
+    Returns
+    -------
+    dict
+        ``relative_sd``: [x, y, z] in mm (mean over targets of each target's standard
+        deviation over frames, relative to the central target); ``targets``,
+        ``n_frames``, ``scale``: what was measured.
+    """
+    key = f"relative_scatter_s{scale}_n{n_frames}_seed{seed}.json"
+    if (CACHE / key).exists():
+        return json.loads((CACHE / key).read_text())
+    rng = np.random.default_rng(seed)
+    rig = paper_rig(scale=scale, faces=["front"])
+    names = list(rig.cameras)
+    dummy = dummy_cylinder()
+    noise = CameraNoise.paper()
+    times = 10.0 * np.arange(n_frames)
+    grid = TargetGrid(layout="square")
+    tracks = []
+    for n in names:
+        clean = render(rig.cameras[n], dummy, cell=rig.cell)
+        shots = [noise.apply(clean, rng=rng, time=t) for t in times]
+        grey = np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in shots])
+        start = grid.detect(shots[0])
+        tracks.append(HybridTracker("icgn", progress=False).track(grey, start, times=times))
+    labels, uv = match_views(tracks)
+    tri = triangulate([rig.cameras[n] for n in names], uv, rig.cell)
+    points = xr.Dataset(
+        {k: (("time", "target"), tri.points[..., j]) for j, k in enumerate("xyz")},
+        coords={"time": times, "target": np.arange(len(labels))},
+    ).dropna("target", how="any")
+    prec = assess.precision(points, windows=(1,))
+    sd = [float(prec[f"mean_sd_{a}"].sel(reference="relative", window=1)) for a in "xyz"]
+    out = {
+        "relative_sd": sd,
+        "targets": int(points.sizes["target"]),
+        "n_frames": int(n_frames),
+        "scale": float(scale),
+    }
+    CACHE.mkdir(exist_ok=True)
+    (CACHE / key).write_text(json.dumps(out))
+    return out
