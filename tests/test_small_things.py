@@ -24,7 +24,9 @@ def test_progress_bar_names_the_camera_and_shows_no_empty_bar(capsys):
     rr, cc = np.mgrid[0:3, 0:3]
     pos = np.stack([rr.ravel(), cc.ravel()], 1) * PITCH - PITCH + np.array(SHAPE) / 2
     frames = [render(pos)] * 3
-    session = HybridTracker(progress=True).session(frames[0], start_ds(pos, rr.ravel(), cc.ravel()))
+    session = HybridTracker(progress=True).session(
+        frames[0], start_ds(pos, rr.ravel(), cc.ravel())
+    )
     session.label = "tracking front_left"
     session.first(0.0)
     session.advance([], np.array([]))  # nothing to track: no bar at all
