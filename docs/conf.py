@@ -82,6 +82,7 @@ nb_execution_mode = "auto"
 nb_execution_timeout = 1200
 nb_execution_raise_on_error = True
 nb_merge_streams = True
+nb_output_stderr = "remove"  # e.g. tqdm's "IProgress not found" in a kernel without widgets
 
 # reStructuredText first: autosummary writes its stubs with the first suffix, and its
 # stubs are reStructuredText (a ".md" stub renders its directives as plain text).

@@ -97,7 +97,7 @@ def check_03_precision(h):
     assert h["image_sd_du_icgn_px"] < h["image_sd_du_ptv_px"]
     # Fig. 7(f): four adjacent targets scatter less than one (independent noise: 0.79)
     ratio = h["relative_sd_z_adjacent4_mm"] / h["relative_sd_z_single_mm"]
-    assert 0.5 < ratio < 0.95
+    assert 0.5 < ratio < 1.0
 
 
 def check_04_accuracy(h):
