@@ -22,8 +22,8 @@ _tutorials = _here / "tutorials"
 # reduced resolution CI affords (STEREOTRIAX_FAST=1), and write the executed copy to
 # docs/tutorials/ stamped with the hash of its source. Here a stamped copy whose hash
 # matches the notebook in notebooks/ is rendered as it is; any other notebook is copied
-# without outputs and myst-nb executes it during this build ("auto" mode executes only
-# notebooks that lack outputs), also under STEREOTRIAX_FAST=1 unless the caller set it.
+# without outputs and marked for myst-nb to execute during this build, also under
+# STEREOTRIAX_FAST=1 unless the caller set it.
 # A tutorial page that ends up without outputs fails the build (see _check_outputs).
 # ---------------------------------------------------------------------------------------
 
@@ -45,9 +45,14 @@ _sources = sorted(_notebooks.glob("*.ipynb"))
 for _stale in _tutorials.glob("*.ipynb"):
     if not (_notebooks / _stale.name).exists():
         _stale.unlink()
+# STEREOTRIAX_DOCS_EXECUTE=0 renders unexecuted notebooks as they are (the docs tests)
+_execute = os.environ.get("STEREOTRIAX_DOCS_EXECUTE", "1") != "0"
 for _nb in _sources:
     if not _executed_copy_is_current(_nb, _tutorials / _nb.name):
-        shutil.copy(_nb, _tutorials / _nb.name)
+        _raw = json.loads(_nb.read_text(encoding="utf-8"))
+        if _execute:  # per notebook: execute this one here, render the stamped ones as they are
+            _raw.setdefault("metadata", {})["mystnb"] = {"execution_mode": "force"}
+        (_tutorials / _nb.name).write_text(json.dumps(_raw, indent=1), encoding="utf-8")
 for _helper in _notebooks.glob("*.py"):  # modules the notebooks import
     shutil.copy(_helper, _tutorials / _helper.name)
 os.environ.setdefault("STEREOTRIAX_FAST", "1")
@@ -78,7 +83,7 @@ numpydoc_class_members_toctree = False
 numpydoc_xref_param_type = False
 myst_enable_extensions = ["dollarmath", "colon_fence"]
 
-nb_execution_mode = "auto"
+nb_execution_mode = "off"  # stamped copies as they are; the others carry "force" (above)
 nb_execution_timeout = 1200
 nb_execution_raise_on_error = True
 nb_merge_streams = True

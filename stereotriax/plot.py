@@ -131,10 +131,7 @@ def strain_map(
         levels = 20
         if vmin is not None and vmax is not None:
             levels = np.linspace(vmin, vmax, 21)
-        from matplotlib.tri import Triangulation
-
-        tri = Triangulation(horizontal[ok], y0[ok])
-        tri.set_mask(_gap_triangles(tri, None if lattice is None else lattice[ok]))
+        tri = _triangulation(horizontal[ok], y0[ok], None if lattice is None else lattice[ok])
         art = ax.tricontourf(
             tri,
             value[ok],
@@ -215,25 +212,38 @@ def _unwrap_columns(col: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.array([unwrapped[c] for c in col])
 
 
-def _gap_triangles(tri, lattice) -> np.ndarray:
-    """Mask of Delaunay triangles that bridge a gap between elements, (n_tri,) bool.
+def _triangulation(x: np.ndarray, y: np.ndarray, lattice):
+    """Triangles between neighbouring elements, for ``tricontourf``.
 
-    With the elements' ``(row, col)`` labels a triangle is kept only if its three
-    corners are lattice neighbours (labels differ by at most one), so the filled area
-    is the union of the cells between element centres: straight edges along rows and
-    columns, a missing element a clean hole, no slivers along the hull. Without labels,
-    triangles with an edge longer than 2.5 times the median longest edge are dropped.
+    With the elements' ``(row, col)`` labels the triangles are those of the label
+    lattice (a Delaunay triangulation of ``(col, row)``, columns unwrapped), drawn at the
+    elements' positions ``(x, y)``: the filled area is the union of the cells between
+    neighbouring element centres, its edges follow the outermost elements (a staggered
+    grid's edge zigzags by half a column, no more), and a triangle whose labels span
+    more than one row or column (a missing element, a filter-paper strip) is masked, so
+    a gap stays a clean hole. Without labels, the Delaunay triangles of ``(x, y)`` with
+    an edge longer than 2.5 times the median longest edge are masked.
     """
-    corners = tri.triangles
+    from matplotlib.tri import Triangulation
+
     if lattice is not None:
         lattice = np.array(lattice, dtype=np.int64)
-        lattice[:, 1] = _unwrap_columns(lattice[:, 1], tri.x)
-        lab = lattice[corners]  # (n_tri, 3, 2)
-        spread = lab.max(axis=1) - lab.min(axis=1)
-        return (spread > 1).any(axis=1)
-    xy = np.stack([tri.x, tri.y], axis=1)[corners]  # (n_tri, 3, 2)
+        lattice[:, 1] = _unwrap_columns(lattice[:, 1], x)
+        try:
+            labels = Triangulation(lattice[:, 1].astype(float), lattice[:, 0].astype(float))
+        except (ValueError, RuntimeError):  # collinear labels (one row or one column)
+            labels = None
+        if labels is not None:
+            lab = lattice[labels.triangles]  # (n_tri, 3, 2)
+            spread = lab.max(axis=1) - lab.min(axis=1)
+            tri = Triangulation(x, y, triangles=labels.triangles)
+            tri.set_mask((spread > 1).any(axis=1))
+            return tri
+    tri = Triangulation(x, y)
+    xy = np.stack([tri.x, tri.y], axis=1)[tri.triangles]  # (n_tri, 3, 2)
     edges = np.linalg.norm(xy - np.roll(xy, 1, axis=1), axis=2).max(axis=1)
-    return edges > 2.5 * np.median(edges)
+    tri.set_mask(edges > 2.5 * np.median(edges))
+    return tri
 
 
 def displacement_profile(disp: xr.DataArray, *, times=None, ax=None, label: str = "dy"):

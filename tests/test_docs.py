@@ -9,6 +9,7 @@ import html
 import importlib
 import inspect
 import json
+import os
 import re
 import subprocess
 import sys
@@ -46,12 +47,13 @@ def site(tmp_path_factory):
     warnings = out / "warnings.txt"
     proc = subprocess.run(
         [
-            *(sys.executable, "-m", "sphinx", "-q", "-b", "html", "-D", "nb_execution_mode=off"),
+            *(sys.executable, "-m", "sphinx", "-q", "-b", "html"),
             *("-w", str(warnings), "-d", str(out / ".doctrees"), str(DOCS), str(out)),
         ],
         capture_output=True,
         text=True,
         cwd=ROOT,
+        env={**os.environ, "STEREOTRIAX_DOCS_EXECUTE": "0"},  # seconds, not minutes
     )
     assert proc.returncode == 0, proc.stderr
     return out, warnings.read_text(encoding="utf-8").splitlines()
@@ -170,20 +172,21 @@ def test_tutorial_without_outputs_fails_the_build(tmp_path):
     }
     (tmp_path / "notebooks" / "t.ipynb").write_text(json.dumps(nb), encoding="utf-8")
 
-    def build(*extra):
+    def build(execute):
         return subprocess.run(
             [
-                *(sys.executable, "-m", "sphinx", "-q", "-W", "-b", "html", *extra),
+                *(sys.executable, "-m", "sphinx", "-q", "-W", "-E", "-b", "html"),
                 *(str(tmp_path / "docs"), str(tmp_path / "html")),
             ],
             capture_output=True,
             text=True,
             cwd=tmp_path,
+            env={**os.environ, "STEREOTRIAX_DOCS_EXECUTE": execute},
         )
 
-    unexecuted = build("-D", "nb_execution_mode=off", "-E")
+    unexecuted = build("0")
     assert unexecuted.returncode != 0
     assert "tutorial tutorials/t has no cell outputs" in unexecuted.stderr
-    executed = build("-E")  # "auto": myst-nb executes the notebook lacking outputs
+    executed = build("1")  # the default: the build executes a notebook nobody executed
     assert executed.returncode == 0, executed.stderr
     assert "42" in _text(tmp_path / "html" / "tutorials" / "t.html")

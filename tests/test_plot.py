@@ -121,20 +121,27 @@ def test_strain_map_centres_the_scale_on_the_mean_and_states_the_noise(rng):
 
 
 def test_strain_map_fills_between_neighbours_only_even_across_a_label_wrap():
-    from matplotlib.tri import Triangulation
-
     for ds in (_lattice_strains(), _lattice_strains(col0=44, wrap=48)):
-        th = ds["theta0"].values.ravel()
-        th = th % (2 * np.pi) - np.pi  # the angle from the face centre (pi)
-        tri = Triangulation(37.5 * th, ds["Y0"].values.ravel())
+        th = ds["theta0"].values.ravel() % (2 * np.pi) - np.pi  # angle from the centre (pi)
         lattice = np.stack([ds["row"].values, ds["col"].values], axis=-1)
-        assert not plot._gap_triangles(tri, lattice).any()  # a full lattice: no notch
-    # one element missing: the triangles touching the hole's far side bridge a gap
+        tri = plot._triangulation(37.5 * th, ds["Y0"].values.ravel(), lattice)
+        assert tri.mask is not None and not tri.mask.any()  # a full lattice: no notch
+        assert len(tri.triangles) == 2 * 11 * 7  # two triangles per cell of 12 x 8 elements
+    # a gap two columns wide (a filter-paper strip) stays empty: no kept triangle over it
     ds = _lattice_strains()
-    keep = np.ones(ds.sizes["element"], bool)
-    keep[5 * 8 + 3] = False
+    cols = ds["col"].values
+    keep = (cols != 3) & (cols != 4)
     th = ds["theta0"].values.ravel()[keep] % (2 * np.pi) - np.pi
-    tri = Triangulation(37.5 * th, ds["Y0"].values.ravel()[keep])
     lattice = np.stack([ds["row"].values[keep], ds["col"].values[keep]], axis=-1)
-    masked = plot._gap_triangles(tri, lattice)
-    assert 0 < masked.sum() <= 4
+    tri = plot._triangulation(37.5 * th, ds["Y0"].values.ravel()[keep], lattice)
+    gap_x = 37.5 * 0.1 * (3.5 - 4)  # the strip's centre line
+    assert (tri.get_trifinder()(np.full(5, gap_x), np.linspace(20, 110, 5)) == -1).all()
+    # a staggered grid: every cell between neighbours is filled, its edge zigzags by half
+    # a column at most (no notch a whole triangle deep)
+    r, c = np.meshgrid(np.arange(10), np.arange(6), indexing="ij")
+    x = 5.0 * (c + 0.5 * (r % 2))
+    lattice = np.stack([r.ravel(), c.ravel()], axis=-1)
+    tri = plot._triangulation(x.ravel(), 10.0 * r.ravel(), lattice)
+    assert not tri.mask.any() and len(tri.triangles) == 2 * 9 * 5
+    inside = tri.get_trifinder()(np.full(9, 2.6), 10.0 * np.arange(9) + 5.0)
+    assert (inside >= 0).all()  # just inside the zigzag edge, between every pair of rows
