@@ -122,5 +122,32 @@ def _check_outputs(app, doctree):
         )
 
 
+def _check_api_pages(app, exception):
+    """Fail the build when an API page shows a raw directive or lacks its docstring.
+
+    The autosummary stubs must be reStructuredText: written with another suffix their
+    directives render as plain text, and Sphinx itself says nothing.
+    """
+    if exception is not None or app.builder.name != "html" or "api" not in app.env.found_docs:
+        return
+    import re
+
+    from sphinx.errors import ExtensionError
+
+    out = Path(app.outdir)
+    raw = re.compile(r"\.\. (automodule|autoclass|autofunction|autosummary|rubric)::")
+    bad = [p.name for p in sorted((out / "generated").glob("*.html")) if raw.search(p.read_text())]
+    page = out / "generated" / "stereotriax.PinholeCamera.html"
+    first = stereotriax.PinholeCamera.__doc__.strip().splitlines()[0]
+    text = page.read_text(encoding="utf-8") if page.exists() else ""
+    if bad or first not in text or "<strong>fx, fy</strong>" not in text:
+        raise ExtensionError(
+            "the API reference does not render its docstrings: raw directives in "
+            f"{bad}; PinholeCamera page has its summary: {first in text}, its parameter "
+            f"table: {'<strong>fx, fy</strong>' in text}"
+        )
+
+
 def setup(app):
     app.connect("doctree-read", _check_outputs)
+    app.connect("build-finished", _check_api_pages)

@@ -11,6 +11,7 @@ import inspect
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -190,3 +191,34 @@ def test_tutorial_without_outputs_fails_the_build(tmp_path):
     executed = build("1")  # the default: the build executes a notebook nobody executed
     assert executed.returncode == 0, executed.stderr
     assert "42" in _text(tmp_path / "html" / "tutorials" / "t.html")
+
+
+def test_ci_docs_build_fails_when_the_stubs_render_as_raw_text(tmp_path):
+    """docs/conf.py's own check, for the CI step: Markdown stubs show raw directives."""
+    shutil.copytree(DOCS, tmp_path / "docs", ignore=shutil.ignore_patterns("_build", "tutorials"))
+    conf = tmp_path / "docs" / "conf.py"
+    text = conf.read_text(encoding="utf-8")
+    fixed = 'source_suffix = {".rst": "restructuredtext", ".md": "myst-nb", ".ipynb": "myst-nb"}'
+    assert fixed in text
+    conf.write_text(
+        text.replace(fixed, 'source_suffix = {".md": "myst-nb", ".rst": "restructuredtext"}'),
+        encoding="utf-8",
+    )
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sphinx",
+            "-q",
+            "-b",
+            "html",
+            str(tmp_path / "docs"),
+            str(tmp_path / "html"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env={**os.environ, "STEREOTRIAX_DOCS_EXECUTE": "0"},
+    )
+    assert proc.returncode != 0
+    assert "does not render its docstrings" in proc.stderr
