@@ -6,8 +6,8 @@ Python loop over targets. Coordinates inside a window are ``(row, col)`` with pi
 centres at integers (OpenCV's convention), ``row`` = image ``v``, ``col`` = image ``u``.
 
 The three estimators, from the cheapest to the most precise (the paper's PTV and
-bi-quadratic sub-pixel DIC, and IC-GN; ``benchmarks/subpixel.py`` and
-``benchmarks/subpixel_real.py`` measure them):
+bi-quadratic sub-pixel DIC, and IC-GN; :doc:`/algorithms`, "Sub-pixel localisation";
+``benchmarks/subpixel.py`` and ``benchmarks/subpixel_real.py`` measure them):
 
 * :func:`ptv_centroids`: binarise each window at its local mid level and take the
   centroid of the blob nearest a prediction (the paper's PTV step, +/-0.3 px).
@@ -708,6 +708,8 @@ def icgn(
     images (``ref.jac``, from its central differences by default); the Gauss-Newton
     matrix is ``J^T J_s`` with ``J_s`` the interpolant's own sensitivity to the warp
     (``ref.sgrad``), so the iterations converge quadratically to that estimate.
+
+    :doc:`/algorithms`, "Sub-pixel localisation".
     """
     n, h, w = coeffs.shape
     p = np.array(p0, dtype=np.float64).reshape(n, 6)
@@ -958,7 +960,8 @@ def cramer_rao_bound(sum_grad2, sigma: float, *, images: int = 2):
 
     ``sigma_u >= sqrt(images) * sigma / sqrt(sum f_x^2)``; ``images=1`` for a known
     noise-free pattern, ``images=2`` for DIC between two noisy images of equal
-    noise and equal ``sum f_x^2`` (two positions, each from one noisy image).
+    noise and equal ``sum f_x^2`` (two positions, each from one noisy image;
+    :doc:`/algorithms`, "The noise bound").
     """
     return np.sqrt(images) * sigma / np.sqrt(np.asarray(sum_grad2, dtype=np.float64))
 

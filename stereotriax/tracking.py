@@ -275,9 +275,9 @@ class HybridTracker:
     order : {3, 5}
         B-spline order of the ``"icgn"`` interpolant. Quintic (default): on real
         photographs of dots moved by exact sub-pixel steps
-        (``benchmarks/subpixel_real.py``) max |bias| <= 0.001 px and an RMS error
+        (``benchmarks/subpixel_real.py``) max ``|bias|`` <= 0.001 px and an RMS error
         within 1.00x of a plain full-subset quintic IC-GN; on synthetic sharp dots
-        |bias| <= 0.0005 px (``benchmarks/subpixel.py``). Cubic: the fast option, about
+        ``|bias|`` <= 0.0005 px (``benchmarks/subpixel.py``). Cubic: the fast option, about
         0.75x the per-frame cost (``benchmarks/tracking.py``), with up to 0.003 px of
         phase-locked bias on real photographs and an RMS error up to 1.6x the
         reference on dots ~20 px across.
@@ -621,7 +621,8 @@ class TrackingSession:
         if with_first:
             u[0], v[0], zn[0], st[0] = self._first
             k0 = 1
-        bar = tqdm(indices, disable=not self.tracker.progress, desc="tracking", unit="frame")
+        desc, quiet = getattr(self, "label", "tracking"), not self.tracker.progress or not indices
+        bar = tqdm(indices, disable=quiet, desc=desc, unit="frame")
         for k, i in enumerate(bar, start=k0):
             img = src[i]
             flag = self._skip(img)
