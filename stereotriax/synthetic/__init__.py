@@ -92,6 +92,7 @@ from .render import (  # noqa: E402
 from .rig import (  # noqa: E402
     Face,
     Rig,
+    SheetSurface,
     StagePath,
     calibration_sheet,
     cell_under_pressure,
@@ -108,6 +109,7 @@ __all__ += [
     "RenderOptions",
     "RenderedSeries",
     "Rig",
+    "SheetSurface",
     "StagePath",
     "calibration_sheet",
     "calibration_truth",

@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import numpy as np
+import xarray as xr
 
 from .._validation import check_choice
 from ..camera import PinholeCamera
@@ -57,6 +58,7 @@ __all__ = [
     "PIXEL_PITCH_MM",
     "Face",
     "Rig",
+    "SheetSurface",
     "StagePath",
     "calibration_sheet",
     "cell_under_pressure",
@@ -64,6 +66,7 @@ __all__ = [
     "lame_radial_displacement",
     "paper_rig",
     "scale_camera",
+    "sheet_surface",
     "stage_path",
 ]
 
@@ -290,21 +293,161 @@ def paper_rig(
 # --- calibration sheet, dummies and stages -------------------------------------------
 
 
+@dataclass(frozen=True, eq=False)
+class SheetSurface:
+    """A :class:`~stereotriax.sheet.CalibrationSheet` wrapped on the cell, to render.
+
+    The renderer's surface (``radius``, ``height``, ``texture``) for exactly the
+    printed sheet: its dots (same centres, diameter and colours as the PDF/SVG) on the
+    cylinder of ``sheet.radius``, the paper round them, and beyond the paper's edge
+    ``strip_colour`` (the cell seen past the sheet). The label band (name and scale
+    bar) is rendered as plain paper. Render it in air: the sheet is outside the cell.
+
+    Parameters
+    ----------
+    sheet : CalibrationSheet
+    outside_colour : RGB in [0, 1]
+        What is seen beyond the paper's edge.
+    """
+
+    sheet: object
+    outside_colour: tuple[float, float, float] = (0.45, 0.45, 0.45)
+
+    def __post_init__(self):
+        from ..sheet import CalibrationSheet
+
+        if not isinstance(self.sheet, CalibrationSheet):
+            raise TypeError(f"sheet must be a CalibrationSheet; got {type(self.sheet).__name__}")
+        low = float(self.sheet.height(self.sheet.rows[0])) - self.sheet.dot_diameter
+        if low < 0:
+            raise ValueError(
+                f"the sheet's lowest dots reach y = {low:.1f} mm < 0: the synthetic renderer "
+                "draws the surface for y >= 0 only; raise reference_height"
+            )
+
+    @property
+    def radius(self) -> float:
+        """Radius of the dots' cylinder, mm."""
+        return self.sheet.radius
+
+    @property
+    def height(self) -> float:
+        """World ``y`` of the sheet's top edge, mm (the surface spans ``0 .. height``)."""
+        s = self.sheet
+        return float(s.height(s.rows[-1]) + s.margin)
+
+    @property
+    def membrane_colour(self):
+        """The printed background."""
+        from ..sheet import _PAPER
+
+        return _PAPER
+
+    @property
+    def strip_colour(self):
+        """What is seen beyond the paper's edge (a pure colour for the renderer)."""
+        return tuple(self.outside_colour)
+
+    def _kind_colours(self) -> np.ndarray:
+        from ..sheet import _DOT, _GREEN, _RED
+
+        return np.array([_DOT, _RED, _GREEN, _GREEN])
+
+    def _lattice(self, theta, Y):
+        """Fractional (row, col) of reference surface points."""
+        s = self.sheet
+        d = (np.asarray(theta, dtype=np.float64) - s.reference_angle + math.pi) % (
+            2 * math.pi
+        ) - math.pi
+        return (np.asarray(Y, dtype=np.float64) - s.reference_height) / s.pitch, d * (
+            s.radius / s.pitch
+        )
+
+    def texture(self, theta, Y, footprint=0.0) -> np.ndarray:
+        """Colour at reference surface points ``(theta, Y)``, ``(..., 3)`` RGB in [0, 1]."""
+        from ..sheet import _LABEL_BAND, _PAPER
+        from .specimen import _ramp
+
+        s = self.sheet
+        theta, Y = np.broadcast_arrays(
+            np.asarray(theta, dtype=np.float64), np.asarray(Y, dtype=np.float64)
+        )
+        fr, fc = self._lattice(theta, Y)
+        r0, r1 = s.rows[0], s.rows[-1]
+        c0, c1 = s.cols[0], s.cols[-1]
+        p = s.pitch
+        # paper: signed distance (mm) to the page's edge, positive inside
+        edge = np.minimum.reduce(
+            [
+                (fc - c0) * p + s.margin,
+                (c1 - fc) * p + s.margin,
+                (fr - r0) * p + s.margin + _LABEL_BAND,
+                (r1 - fr) * p + s.margin,
+            ]
+        )
+        paper = _ramp(edge, footprint)[..., None]
+        rgb = np.asarray(self.outside_colour) + paper * (np.asarray(_PAPER) - self.outside_colour)
+        i = np.clip(np.rint(fr), r0, r1)
+        j = np.clip(np.rint(fc), c0, c1)
+        dist = np.hypot(fr - i, fc - j) * p
+        cov = _ramp(0.5 * s.dot_diameter - dist, footprint)
+        kind = s.kinds(i.astype(np.int64), j.astype(np.int64))
+        colour = self._kind_colours()[kind]
+        rgb += cov[..., None] * (colour - rgb)
+        return rgb
+
+    def targets(self) -> xr.Dataset:
+        """The sheet's dots in the form of :meth:`Specimen.targets` (``hidden`` all False).
+
+        Variables ``x, y, z`` (mm), ``kind``, ``hidden``; coordinates ``row``, ``col``
+        (the sheet's labels), ``target``, ``theta0``, ``Y0``.
+        """
+        t = self.sheet.dots()
+        return t.assign(hidden=("target", np.zeros(t.sizes["target"], dtype=bool))).assign_coords(
+            theta0=("target", np.arctan2(t.x.values, t.z.values)), Y0=("target", t.y.values)
+        )
+
+    def labels_for_face(self, face: str | None = None, **_) -> xr.Dataset:
+        """Labels as a face's cameras number them: the sheet's own ``row``, ``col``."""
+        t = self.sheet.dots()
+        return xr.Dataset(
+            {
+                "face_row": ("target", t.row.values.copy()),
+                "face_col": ("target", t.col.values.copy()),
+                "visible": ("target", np.ones(t.sizes["target"], dtype=bool)),
+            },
+            coords={"target": t.target.values},
+            attrs={"face": face},
+        )
+
+
+def sheet_surface(sheet) -> SheetSurface:
+    """The renderable surface of a :class:`~stereotriax.sheet.CalibrationSheet`."""
+    return SheetSurface(sheet)
+
+
 def calibration_sheet(
     cell: RefractiveCell | float | None = None,
     *,
     pitch: float = 10.0,
     dot_diameter: float = 4.0,
     height: float = 150.0,
+    sheet=None,
     **kwargs,
-) -> Specimen:
+):
     """The calibration sheet wrapped on the cell's outer surface (paper Fig. 3c).
 
-    A :class:`Specimen` of the cell's outer radius (so ``targets()`` gives the known
-    coordinates, ``x, y, z`` in mm on the cell surface, and ``texture`` its look),
-    with dots ``pitch`` apart in both directions. It is outside the cell: render it
-    in air (``render(camera, sheet)``, no cell) and its targets land at
-    ``camera.project(xyz)``.
+    With ``sheet`` (a :class:`~stereotriax.sheet.CalibrationSheet`, the printable sheet
+    ``stereotriax sheet`` writes), returns its :class:`SheetSurface`: the synthetic
+    laboratory renders exactly that sheet, and ``sheet.dots()`` / its CSV are the known
+    coordinates. ``cell``, ``pitch``, ``dot_diameter`` and ``height`` must then be left
+    at their defaults (the sheet has its own).
+
+    Without ``sheet``: an all-round sheet (kept for the multi-face notebooks) as a
+    :class:`Specimen` of the cell's outer radius with dots ``pitch`` apart, rows centred
+    on ``0 <= y <= height`` and one reference column per face; ``targets()`` gives the
+    known coordinates. Either is outside the cell: render it in air
+    (``render(camera, sheet)``, no cell) and its targets land at ``camera.project(xyz)``.
 
     Parameters
     ----------
@@ -313,9 +456,18 @@ def calibration_sheet(
         133 mm.
     pitch, dot_diameter, height : float
         mm. Rows are centred on ``0 <= y <= height``.
+    sheet : CalibrationSheet, optional
+        The printed sheet to render.
     **kwargs
         Other :class:`Specimen` fields (colours, grid, reference columns).
     """
+    if sheet is not None:
+        if cell is not None or kwargs or (pitch, dot_diameter, height) != (10.0, 4.0, 150.0):
+            raise ValueError(
+                "calibration_sheet(sheet=...) takes the geometry from the CalibrationSheet; "
+                "do not also pass cell, pitch, dot_diameter, height or Specimen options"
+            )
+        return SheetSurface(sheet)
     if cell is None:
         radius = RefractiveCell().outer_radius
     elif isinstance(cell, RefractiveCell):
