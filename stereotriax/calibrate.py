@@ -30,12 +30,16 @@ from stereotriax.errors import CalibrationError
 
 __all__ = [
     "IntrinsicCalibration",
+    "SheetCalibration",
+    "calibrate_camera_from_photos",
     "calibrate_from_targets",
     "calibrate_intrinsics_opencv",
     "calibrate_planar_views",
+    "calibration_problems",
     "detections_to_views",
     "find_pattern",
     "pattern_points",
+    "write_calibration_report",
 ]
 
 log = logging.getLogger(__name__)
@@ -419,8 +423,10 @@ def calibrate_from_targets(
     Raises
     ------
     CalibrationError
-        Too few matched targets, or coplanar targets without ``intrinsics`` (a DLT
-        needs depth: a sheet wrapped on the cell's outer cylinder has it).
+        Too few matched targets, collinear targets, coplanar targets without
+        ``intrinsics`` (a DLT needs depth: a sheet wrapped on the cell's outer cylinder
+        has it), or targets behind the fitted camera (a numbering mirrored with respect
+        to the known coordinates fits with a small RMS from behind the sheet).
 
     Notes
     -----
@@ -429,15 +435,59 @@ def calibrate_from_targets(
     model the cell explicitly (a DLT through the cell cannot absorb refraction).
     """
     uv, xyz, _ = _match(detections, known_xyz)
+    size = None
+    if "width" in detections.attrs and "height" in detections.attrs:
+        size = (int(detections.attrs["width"]), int(detections.attrs["height"]))
+    return _calibrate_matched(
+        uv, xyz, size=size, intrinsics=intrinsics, distortion=distortion, loss=loss,
+        f_scale=f_scale, min_points=min_points,
+    )  # fmt: skip
+
+
+def _check_spread(xyz: np.ndarray, *, planar_ok: bool) -> None:
+    """Refuse coplanar (without intrinsics) or collinear targets, saying what to do."""
+    c = xyz - xyz.mean(axis=0)
+    s = np.linalg.svd(c, compute_uv=False)
+    if s[1] <= 1e-6 * s[0]:
+        raise CalibrationError(
+            "the matched targets are collinear (one row or one column of the sheet): "
+            "photograph more of the sheet so that several rows and columns are numbered"
+        )
+    if not planar_ok and s[2] <= 1e-3 * s[0]:
+        raise CalibrationError(
+            f"the matched targets are coplanar (depth spread {s[2] / s[0]:.1e} of their "
+            "extent): a DLT needs depth. Wrap the sheet on the cell (its curvature gives "
+            "depth) and number more columns, or give OpenCV intrinsics from chessboard "
+            "views so that only the pose is fitted"
+        )
+
+
+def _check_in_front(cam: PinholeCamera, xyz: np.ndarray, stage: str) -> None:
+    """Refuse a camera with targets on or behind it (a mirrored numbering fits so)."""
+    depth = cam.to_camera(xyz)[:, 2]
+    behind = int(np.sum(~(depth > 0)))
+    if behind:
+        raise CalibrationError(
+            f"{stage}: {behind} of {depth.size} calibration targets lie behind the fitted "
+            "camera. A numbering mirrored with respect to the sheet's coordinates (a "
+            "flipped photo, the sheet's CSV of another sheet, rows or columns counted the "
+            "other way, a reference_angle on the wrong side) fits with a small RMS from "
+            "behind the sheet. Check the photo is not mirrored and that the sheet's CSV "
+            "or parameters are those of the printed sheet"
+        )
+
+
+def _calibrate_matched(
+    uv, xyz, *, size, intrinsics, distortion, loss, f_scale, min_points
+) -> tuple[PinholeCamera, CalibrationReport]:
+    """Calibrate from matched ``uv`` (n, 2) and ``xyz`` (n, 3); see calibrate_from_targets."""
     if uv.shape[0] < min_points:
         raise CalibrationError(
             f"only {uv.shape[0]} detected targets match known coordinates; need "
             f"{min_points}. Check that detections and known_xyz use the same (row, col) "
             "numbering (origin at the reference intersection)"
         )
-    size = None
-    if "width" in detections.attrs and "height" in detections.attrs:
-        size = (int(detections.attrs["width"]), int(detections.attrs["height"]))
+    _check_spread(xyz, planar_ok=intrinsics is not None)
     if intrinsics is not None:
         K, dist, _, _ = intrinsics.to_opencv()
         ok, rvec, tvec = cv2.solvePnP(xyz, uv, K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
@@ -445,6 +495,7 @@ def calibrate_from_targets(
             raise CalibrationError("cv2.solvePnP failed on the matched targets")
         rvec, tvec = cv2.solvePnPRefineLM(xyz, uv, K, dist, rvec, tvec)
         cam = PinholeCamera.from_opencv(K, dist, rvec, tvec, size=intrinsics.size)
+        _check_in_front(cam, xyz, "solvePnP")
         err = cam.reprojection_error(uv, xyz)
         res = cam.project(xyz) - uv
         report = CalibrationReport(
@@ -465,7 +516,10 @@ def calibrate_from_targets(
         raise
     except (ValueError, np.linalg.LinAlgError) as exc:  # pragma: no cover - defensive
         raise CalibrationError(f"DLT failed: {exc}") from exc
-    return cam0.refine(uv, xyz, distortion=distortion, loss=loss, f_scale=f_scale)
+    _check_in_front(cam0, xyz, "DLT")
+    cam, report = cam0.refine(uv, xyz, distortion=distortion, loss=loss, f_scale=f_scale)
+    _check_in_front(cam, xyz, "refinement")
+    return cam, report
 
 
 def detections_to_views(
@@ -478,3 +532,312 @@ def detections_to_views(
         uvs.append(uv)
         xyzs.append(xyz)
     return uvs, xyzs
+
+
+# --- a camera from photos of the calibration sheet: the ``stereotriax calibrate`` steps ----
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class SheetCalibration:
+    """One camera calibrated from its photos of the calibration sheet.
+
+    Attributes
+    ----------
+    name : str
+        Camera name.
+    camera : PinholeCamera
+    report : CalibrationReport
+        Of the final fit (DLT then refinement, or solvePnP with given intrinsics).
+    points : xarray.Dataset
+        Over ``point`` (every matched target of every photo): ``u``, ``v`` (measured,
+        pixel), ``du``, ``dv`` (projected minus measured, pixel), ``error`` (pixel),
+        ``x``, ``y``, ``z`` (the sheet's coordinates, mm); coordinates ``photo`` (index
+        into ``photos``), ``row``, ``col``.
+    photos : tuple of str
+        The photos used, in order.
+    """
+
+    name: str
+    camera: PinholeCamera
+    report: CalibrationReport
+    points: xr.Dataset
+    photos: tuple[str, ...]
+
+    @property
+    def rms_px(self) -> float:
+        """Reprojection RMS over every matched target, pixel."""
+        return float(np.sqrt(np.mean(self.points["error"].values ** 2)))
+
+    @property
+    def n_points(self) -> int:
+        """Number of matched targets used (over all photos)."""
+        return int(self.points.sizes["point"])
+
+    @property
+    def centre(self) -> np.ndarray:
+        """Camera centre in the sheet's (world) frame, (3,) mm."""
+        return np.asarray(self.camera.center, dtype=np.float64)
+
+    @property
+    def distance_from_axis(self) -> float:
+        """Distance of the camera centre from the cell axis (world ``y`` axis), mm."""
+        return float(np.hypot(self.centre[0], self.centre[2]))
+
+    def worst(self, n: int = 10) -> xr.Dataset:
+        """The ``n`` targets with the largest reprojection error, largest first."""
+        order = np.argsort(-self.points["error"].values)[: int(n)]
+        return self.points.isel(point=order)
+
+    def facts(self) -> dict:
+        """JSON-ready facts for :func:`stereotriax.io.save_cameras` ``calibration=``."""
+        return {
+            "rms_px": self.rms_px,
+            "n_points": self.n_points,
+            "n_photos": len(self.photos),
+            "max_error_px": float(self.points["error"].max()),
+            "centre_mm": [float(v) for v in self.centre],
+            "distance_from_axis_mm": self.distance_from_axis,
+            "method": self.report.message,
+        }
+
+
+def _detect_photo(grid, image, where: str) -> xr.Dataset:
+    from stereotriax.errors import DetectionError
+    from stereotriax.io import read_image
+
+    img = read_image(image, grey=False) if not isinstance(image, np.ndarray) else image
+    try:
+        return grid.detect(img)
+    except DetectionError as exc:
+        raise CalibrationError(
+            f"{where}: the sheet's dots could not be found or numbered: {exc}. Check the "
+            "photo shows the sheet with its red row and green column, in focus"
+        ) from exc
+
+
+def calibrate_camera_from_photos(
+    photos: Sequence,
+    known_xyz,
+    *,
+    name: str = "camera",
+    grid=None,
+    intrinsics: PinholeCamera | None = None,
+    distortion: str = "none",
+    min_points: int = 30,
+) -> SheetCalibration:
+    """Detect, number and calibrate one camera from its photos of the calibration sheet.
+
+    Every photo must show the sheet from the same camera pose (several photos average
+    the noise); their matched targets are fitted together: DLT (paper Eq. 3) then
+    reprojection refinement (:func:`calibrate_from_targets`), or solvePnP with given
+    ``intrinsics``.
+
+    Parameters
+    ----------
+    photos : sequence of path or uint8 array
+        The sheet photos of this camera.
+    known_xyz
+        The sheet's coordinates (:func:`calibrate_from_targets`), e.g.
+        :meth:`stereotriax.sheet.CalibrationSheet.known_xyz` or
+        :func:`stereotriax.sheet.read_sheet_csv`.
+    name : str
+        Camera name, for messages.
+    grid : TargetGrid, optional
+        Detection options (default: red reference row, green reference column).
+    intrinsics : PinholeCamera, optional
+        Known intrinsics and distortion (OpenCV chessboard calibration).
+    distortion : {"none", "k1", "k1k2", "brown"}
+        Distortion fitted in the refinement (without ``intrinsics``).
+    min_points : int
+        Fewest matched targets accepted (over all photos).
+
+    Returns
+    -------
+    SheetCalibration
+
+    Raises
+    ------
+    CalibrationError
+        A photo where the sheet cannot be numbered, too few or coplanar targets,
+        targets behind the fitted camera (a mirrored numbering), photos of different
+        sizes.
+    """
+    from stereotriax.targets import TargetGrid
+
+    check_choice("distortion", distortion, ("none", "k1", "k1k2", "brown"))
+    if len(photos) == 0:
+        raise CalibrationError(f"camera {name!r}: no photos of the calibration sheet given")
+    grid = grid or TargetGrid()
+    uvs, xyzs, rcs, idx, labels, size = [], [], [], [], [], None
+    for k, ph in enumerate(photos):
+        label = str(ph) if not isinstance(ph, np.ndarray) else f"photo {k}"
+        ds = _detect_photo(grid, ph, f"camera {name!r}, {label}")
+        this = (int(ds.attrs["width"]), int(ds.attrs["height"]))
+        if size is not None and this != size:
+            raise CalibrationError(
+                f"camera {name!r}: {label} is {this[0]} x {this[1]} px, the first photo "
+                f"{size[0]} x {size[1]}; every photo of a camera must have the same size"
+            )
+        size = this
+        uv, xyz, rc = _match(ds, known_xyz)
+        log.info("camera %s, %s: %d targets numbered and matched", name, label, uv.shape[0])
+        uvs.append(uv)
+        xyzs.append(xyz)
+        rcs.append(rc)
+        idx.append(np.full(uv.shape[0], k))
+        labels.append(label)
+    uv, xyz, rc = np.concatenate(uvs), np.concatenate(xyzs), np.concatenate(rcs)
+    try:
+        cam, report = _calibrate_matched(
+            uv, xyz, size=size, intrinsics=intrinsics, distortion=distortion,
+            loss="soft_l1", f_scale=1.0, min_points=min_points,
+        )  # fmt: skip
+    except CalibrationError as exc:
+        raise CalibrationError(f"camera {name!r}: {exc}") from exc
+    res = cam.project(xyz) - uv
+    px = {"units": "pixel"}
+    mm = {"units": "mm"}
+    points = xr.Dataset(
+        {
+            "u": ("point", uv[:, 0], px),
+            "v": ("point", uv[:, 1], px),
+            "du": ("point", res[:, 0], px),
+            "dv": ("point", res[:, 1], px),
+            "error": ("point", np.hypot(res[:, 0], res[:, 1]), px),
+            "x": ("point", xyz[:, 0], mm),
+            "y": ("point", xyz[:, 1], mm),
+            "z": ("point", xyz[:, 2], mm),
+        },
+        coords={
+            "photo": ("point", np.concatenate(idx)),
+            "row": ("point", rc[:, 0]),
+            "col": ("point", rc[:, 1]),
+        },
+        attrs={"camera": name, "width": size[0], "height": size[1]},
+    )
+    return SheetCalibration(
+        name=name, camera=cam, report=report, points=points, photos=tuple(labels)
+    )
+
+
+def calibration_problems(
+    results: Mapping[str, SheetCalibration],
+    *,
+    rms_threshold: float | None = None,
+    cell_outer_radius: float | None = None,
+) -> list[str]:
+    """What is wrong with a set of calibrated cameras, one sentence each (empty: nothing).
+
+    Checks: a camera centre inside the cell (closer to the cell axis than
+    ``cell_outer_radius``), a reprojection RMS above ``rms_threshold`` (pixel).
+    """
+    out = []
+    for name, r in results.items():
+        if cell_outer_radius is not None and r.distance_from_axis <= cell_outer_radius:
+            out.append(
+                f"camera {name!r}: its centre is {r.distance_from_axis:.1f} mm from the cell "
+                f"axis, inside the cell (outer radius {cell_outer_radius:g} mm). The sheet's "
+                "coordinates do not match the photos: check the sheet's CSV or parameters "
+                "(outer_radius, pitch, reference_angle) are those of the printed sheet, and "
+                "calibration.cell_outer_radius"
+            )
+        if rms_threshold is not None and not r.rms_px <= rms_threshold:
+            w = r.worst(1)
+            out.append(
+                f"camera {name!r}: reprojection RMS {r.rms_px:.3f} px is above the threshold "
+                f"{rms_threshold:g} px (worst target row {int(w.row[0])}, col {int(w.col[0])}: "
+                f'{float(w.error[0]):.2f} px). Fit distortion (distortion = "k1k2"), give '
+                "intrinsics from chessboard views, check the sheet lies flat on the cell and "
+                "the photos are sharp, or raise rms_threshold if this is the expected accuracy"
+            )
+    return out
+
+
+def write_calibration_report(
+    folder,
+    results: Mapping[str, SheetCalibration],
+    *,
+    problems: Sequence[str] = (),
+    n_worst: int = 10,
+    settings: Mapping | None = None,
+) -> dict:
+    """Write the calibration report: numbers, residuals and figures.
+
+    Files in ``folder``: ``summary.json`` (per camera: ``rms_px``, ``n_points``,
+    centre, distance from the cell axis, and the ``problems``), ``cameras.csv`` (camera
+    centres, mm, and their distances from the cell axis), ``residuals.csv`` (every
+    matched target: camera, photo, row, col, u, v, du, dv, error in pixel, x, y, z in
+    mm), ``worst_residuals.csv`` (the ``n_worst`` largest per camera) and
+    ``<camera>_residuals.png`` (residual vectors over the image).
+
+    Returns
+    -------
+    dict
+        The summary written to ``summary.json``.
+    """
+    import csv
+    import json
+    from pathlib import Path
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    summary = {
+        "cameras": {n: r.facts() for n, r in results.items()},
+        "problems": list(problems),
+        "settings": dict(settings or {}),
+    }
+    (folder / "summary.json").write_text(json.dumps(summary, indent=2))
+    with open(folder / "cameras.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(
+            ["camera", "x_mm", "y_mm", "z_mm", "distance_from_axis_mm", "rms_px", "n_points"]
+        )
+        for n, r in results.items():
+            c = r.centre
+            w.writerow(
+                [n, f"{c[0]:.4f}", f"{c[1]:.4f}", f"{c[2]:.4f}", f"{r.distance_from_axis:.4f}",
+                 f"{r.rms_px:.5f}", r.n_points]
+            )  # fmt: skip
+    head = ["camera", "photo", "row", "col", "u_px", "v_px", "du_px", "dv_px", "error_px"]
+    head += ["x_mm", "y_mm", "z_mm"]
+    for fname, pick in (("residuals.csv", None), ("worst_residuals.csv", n_worst)):
+        with open(folder / fname, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(head)
+            for n, r in results.items():
+                p = r.points if pick is None else r.worst(pick)
+                for k in range(p.sizes["point"]):
+                    q = p.isel(point=k)
+                    w.writerow(
+                        [n, r.photos[int(q.photo)], int(q.row), int(q.col)]
+                        + [f"{float(q[v]):.5f}" for v in ("u", "v", "du", "dv", "error")]
+                        + [f"{float(q[v]):.5f}" for v in ("x", "y", "z")]
+                    )
+    for n, r in results.items():
+        _residual_figure(r, folder / f"{n}_residuals.png")
+    return summary
+
+
+def _residual_figure(r: SheetCalibration, path) -> None:
+    """Residual vectors of one camera over its image (arrows exaggerated, key shown)."""
+    from matplotlib.figure import Figure
+
+    p = r.points
+    W, H = p.attrs["width"], p.attrs["height"]
+    fig = Figure(figsize=(6.0, 6.0 * min(2.0, H / W) + 0.6), layout="constrained")
+    ax = fig.add_subplot()
+    big = float(np.percentile(p["error"].values, 95)) or 1.0
+    key = float(f"{big:.1g}")
+    q = ax.quiver(
+        p["u"].values, p["v"].values, p["du"].values, -p["dv"].values, p["error"].values,
+        angles="xy", scale_units="xy", scale=key / (0.04 * W), cmap="viridis",
+    )  # fmt: skip
+    ax.quiverkey(q, 0.8, 1.02, key, f"{key:g} px", labelpos="E", coordinates="axes")
+    ax.set_xlim(0, W)
+    ax.set_ylim(H, 0)
+    ax.set_aspect("equal")
+    ax.set_xlabel("u (pixel)")
+    ax.set_ylabel("v (pixel)")
+    ax.set_title(f"{r.name}: RMS {r.rms_px:.3f} px over {r.n_points} targets", fontsize=10)
+    fig.colorbar(q, ax=ax, label="reprojection error (pixel)", shrink=0.8)
+    fig.savefig(path, dpi=100)

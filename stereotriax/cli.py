@@ -56,6 +56,45 @@ def _run(args) -> int:
     return 0
 
 
+def _sheet(args) -> int:
+    import math
+
+    from stereotriax.sheet import CalibrationSheet
+
+    try:
+        sheet = CalibrationSheet(
+            outer_radius=args.outer_radius, pitch=args.pitch, dot_diameter=args.dot_diameter,
+            n_rows=args.rows, n_columns=args.columns, reference_row=args.reference_row,
+            reference_column=args.reference_column, reference_height=args.reference_height,
+            reference_angle=math.radians(args.reference_angle), thickness=args.thickness,
+            margin=args.margin, name=args.name,
+        )  # fmt: skip
+    except ValueError as exc:
+        print(f"stereotriax sheet: error: {exc}", file=sys.stderr)
+        return 2
+    files = sheet.write(args.out, stem=args.stem)
+    w, h = sheet.size_mm
+    print(f"{sheet.name}: {sheet.n_dots} dots, page {w:g} x {h:g} mm (print at 100 %)")
+    for path in files.values():
+        print(f"  wrote {path}")
+    return 0
+
+
+def _calibrate(args) -> int:
+    from stereotriax.config import calibrate_config
+
+    out = calibrate_config(args.config)
+    for name, r in out["results"].items():
+        c = r.centre
+        print(
+            f"{name}: RMS {r.rms_px:.3f} px over {r.n_points} targets; centre "
+            f"({c[0]:.1f}, {c[1]:.1f}, {c[2]:.1f}) mm, {r.distance_from_axis:.1f} mm from the "
+            "cell axis"
+        )
+    print(f"wrote {out['cameras']} and the report {out['report']}")
+    return 0
+
+
 def main(argv=None) -> int:
     """Entry point of the ``stereotriax`` command."""
     parser = argparse.ArgumentParser(
@@ -78,6 +117,40 @@ def main(argv=None) -> int:
     where.add_argument("--scheduler", default=None, help="dask.distributed scheduler address")
     run.add_argument("--quiet", action="store_true", help="no progress bars")
     run.set_defaults(func=_run)
+
+    sheet = sub.add_parser(
+        "sheet", help="write a printable calibration sheet (PDF, SVG) and its dots (CSV)"
+    )
+    sheet.add_argument("--out", default="sheet", help="output folder")
+    sheet.add_argument("--stem", default="sheet", help="file name stem")
+    sheet.add_argument("--outer-radius", type=float, default=133.0, help="cell outer radius, mm")
+    sheet.add_argument("--pitch", type=float, default=10.0, help="dot pitch, mm")
+    sheet.add_argument("--dot-diameter", type=float, default=4.0, help="dot diameter, mm")
+    sheet.add_argument("--rows", type=int, default=15, help="rows of dots")
+    sheet.add_argument("--columns", type=int, default=27, help="columns of dots")
+    sheet.add_argument("--reference-row", type=int, default=None, help="red row, from bottom")
+    sheet.add_argument(
+        "--reference-column", type=int, default=None, help="green column, from the left"
+    )
+    sheet.add_argument(
+        "--reference-height", type=float, default=75.0, help="world y of the red row, mm"
+    )
+    sheet.add_argument(
+        "--reference-angle",
+        type=float,
+        default=180.0,
+        help="world theta of the green column, degrees (180: front face)",
+    )
+    sheet.add_argument("--thickness", type=float, default=0.1, help="paper thickness, mm")
+    sheet.add_argument("--margin", type=float, default=10.0, help="paper round the dots, mm")
+    sheet.add_argument("--name", default=None, help="name printed on the sheet")
+    sheet.set_defaults(func=_sheet)
+
+    calib = sub.add_parser(
+        "calibrate", help="calibrate cameras from sheet photos ([calibration] TOML)"
+    )
+    calib.add_argument("config", help="calibration configuration (TOML)")
+    calib.set_defaults(func=_calibrate)
 
     args = parser.parse_args(argv)
     logging.basicConfig(

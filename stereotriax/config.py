@@ -251,3 +251,260 @@ def run_config(
         with ProcessPoolExecutor(max_workers=workers) as pool:
             m = test.measure(images, executor=pool, **kwargs)
     return m.to_netcdf(rc.output)
+
+
+# =====================================================================================
+# stereotriax calibrate CONFIG.toml: the [calibration] section
+# =====================================================================================
+#
+# Example (paths relative to the configuration file)::
+#
+#     [calibration]
+#     output = "cameras.json"          # the cameras file `stereotriax run` reads
+#     report = "calibration-report"    # folder of the calibration report
+#     cell_outer_radius = 133.0        # mm: every camera centre must lie outside it
+#     rms_threshold = 0.5              # px: refuse a camera whose reprojection RMS is above
+#     distortion = "none"              # "none", "k1", "k1k2" or "brown" (default for cameras)
+#     min_points = 30                  # fewest numbered targets per camera
+#
+#     [calibration.sheet]              # the printed sheet: its CSV ...
+#     csv = "sheet/sheet.csv"
+#     # ... or its parameters (stereotriax sheet's): outer_radius = 133.0, pitch = 10.0, ...
+#
+#     [calibration.grid]               # optional TargetGrid options
+#     row_colour = "red"
+#     column_colour = "green"
+#
+#     [[calibration.cameras]]
+#     name = "front_left"
+#     photos = ["sheet-photos/front_left"]   # image files, folders or glob patterns
+#     # distortion = "k1"                    # optional, overrides [calibration] distortion
+#
+#     [calibration.cameras.intrinsics]       # optional: OpenCV, from chessboard views
+#     images = "chessboard/front_left"
+#     pattern = "chessboard"                 # or "circles", "asymmetric_circles"
+#     columns = 9                            # inner corners (or circles) per row
+#     rows = 6
+#     spacing = 25.0                         # mm
+#     flags = ["fix_aspect_ratio"]
+
+__all__ += ["CalibrationConfig", "calibrate_config", "load_calibration_config"]
+
+_CAL_KEYS = {
+    "output",
+    "report",
+    "cell_outer_radius",
+    "rms_threshold",
+    "distortion",
+    "min_points",
+    "sheet",
+    "grid",
+    "cameras",
+}
+_CAL_CAMERA_KEYS = {"name", "photos", "distortion", "intrinsics"}
+_CAL_INTRINSICS_KEYS = {"images", "pattern", "columns", "rows", "spacing", "flags"}
+_IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp"}
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    """A parsed, checked ``[calibration]`` section (see :func:`calibrate_config`)."""
+
+    known_xyz: dict  # (row, col) -> (x, y, z) mm
+    sheet_name: str
+    grid: object  # TargetGrid
+    cameras: dict  # name -> {"photos": [Path], "distortion": str, "intrinsics": dict | None}
+    output: Path
+    report: Path
+    cell_outer_radius: float
+    rms_threshold: float
+    min_points: int
+
+
+def _image_list(value, where: str, root: Path) -> list[Path]:
+    """Image files from a path, folder or glob pattern (or a list of them), sorted."""
+    items = [value] if isinstance(value, str) else value
+    if not isinstance(items, list) or not items or not all(isinstance(v, str) for v in items):
+        raise ConfigurationError(f"{where} must be a path or a list of paths; got {value!r}")
+    out = []
+    for item in items:
+        p = root / item
+        if p.is_dir():
+            found = sorted(q for q in p.iterdir() if q.suffix.lower() in _IMAGE_SUFFIXES)
+        elif any(ch in item for ch in "*?["):
+            found = sorted(q for q in root.glob(item) if q.is_file())
+        elif p.is_file():
+            found = [p]
+        else:
+            raise ConfigurationError(f"{where}: {str(p)!r} does not exist")
+        if not found:
+            raise ConfigurationError(f"{where}: no image in {str(p)!r}")
+        out.extend(found)
+    return out
+
+
+def _positive_number(table: dict, key: str, where: str, default: float) -> float:
+    v = table.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+        raise ConfigurationError(f"{where}.{key} must be a positive number; got {v!r}")
+    return float(v)
+
+
+def load_calibration_config(path) -> CalibrationConfig:
+    """Read and check a calibration configuration; every error names the key at fault."""
+    import dataclasses
+
+    from stereotriax.sheet import CalibrationSheet, read_sheet_csv
+    from stereotriax.targets import TargetGrid
+
+    path = Path(path)
+    cfg = io.read_config(path)
+    root = path.parent
+    check_keys(cfg, {"calibration"}, "the calibration configuration")
+    cal = _need(cfg, "calibration", "the calibration configuration", dict)
+    check_keys(cal, _CAL_KEYS, "[calibration]")
+    output = root / cal.get("output", "cameras.json")
+    report = root / cal.get("report", "calibration-report")
+    if "cell_outer_radius" not in cal:
+        raise ConfigurationError(
+            "[calibration] needs 'cell_outer_radius' (mm, the cell's outer radius: every "
+            "camera must lie outside the cell)"
+        )
+    radius = _positive_number(cal, "cell_outer_radius", "[calibration]", 1.0)
+    rms = _positive_number(cal, "rms_threshold", "[calibration]", 0.5)
+    min_points = cal.get("min_points", 30)
+    if isinstance(min_points, bool) or not isinstance(min_points, int) or min_points < 6:
+        raise ConfigurationError(
+            f"[calibration].min_points must be an integer >= 6; got {min_points!r}"
+        )
+    distortion = cal.get("distortion", "none")
+    choices = ("none", "k1", "k1k2", "brown")
+    if distortion not in choices:
+        raise ConfigurationError(
+            f"[calibration].distortion must be one of {choices}; got {distortion!r}"
+        )
+
+    sheet = _need(cal, "sheet", "[calibration]", dict)
+    fields = {f.name for f in dataclasses.fields(CalibrationSheet)}
+    if "csv" in sheet:
+        check_keys(sheet, {"csv"}, "[calibration.sheet] (with csv, no other key)")
+        csv_path = root / _need(sheet, "csv", "[calibration.sheet]", str)
+        known = read_sheet_csv(csv_path)
+        with open(csv_path, encoding="utf-8") as fh:
+            first = fh.readline()
+        name = first[1:].strip() if first.startswith("#") else csv_path.name
+    else:
+        check_keys(sheet, fields, "[calibration.sheet] (csv = 'sheet.csv', or these)")
+        s = _build(CalibrationSheet, sheet, "calibration.sheet")
+        known, name = s.known_xyz(), s.name
+    grid = _build(TargetGrid, cal.get("grid", {}), "calibration.grid")
+
+    cams_cfg = _need(cal, "cameras", "[calibration]", list)
+    if not cams_cfg:
+        raise ConfigurationError("[calibration] needs at least one [[calibration.cameras]]")
+    cameras = {}
+    for j, c in enumerate(cams_cfg):
+        where = f"calibration.cameras[{j}]"
+        check_keys(c, _CAL_CAMERA_KEYS, where)
+        cname = _need(c, "name", where, str)
+        if cname in cameras:
+            raise ConfigurationError(f"{where}: camera {cname!r} is listed twice")
+        photos = _image_list(_need(c, "photos", where), f"{where}.photos", root)
+        dist = c.get("distortion", distortion)
+        if dist not in choices:
+            raise ConfigurationError(f"{where}.distortion must be one of {choices}; got {dist!r}")
+        intr = None
+        if "intrinsics" in c:
+            iw = f"{where}.intrinsics"
+            it = c["intrinsics"]
+            check_keys(it, _CAL_INTRINSICS_KEYS, iw)
+            pattern = it.get("pattern", "chessboard")
+            if pattern not in ("chessboard", "circles", "asymmetric_circles"):
+                raise ConfigurationError(
+                    f"{iw}.pattern must be 'chessboard', 'circles' or 'asymmetric_circles'; "
+                    f"got {pattern!r}"
+                )
+            intr = {
+                "images": _image_list(_need(it, "images", iw), f"{iw}.images", root),
+                "pattern": (
+                    pattern,
+                    (int(_need(it, "columns", iw, int)), int(_need(it, "rows", iw, int))),
+                    _positive_number(it, "spacing", iw, 25.0),
+                ),
+                "flags": tuple(it.get("flags", ("fix_aspect_ratio",))),
+            }
+        cameras[cname] = {"photos": photos, "distortion": dist, "intrinsics": intr}
+    return CalibrationConfig(
+        known_xyz=known, sheet_name=name, grid=grid, cameras=cameras, output=output,
+        report=report, cell_outer_radius=radius, rms_threshold=rms, min_points=int(min_points),
+    )  # fmt: skip
+
+
+def calibrate_config(path) -> dict:
+    """Calibrate the cameras a calibration configuration describes; write file and report.
+
+    For each camera: OpenCV intrinsics from its chessboard views when given, then its
+    sheet photos detected and numbered (:class:`~stereotriax.targets.TargetGrid`),
+    matched to the sheet's coordinates and fitted (DLT, then refinement, or solvePnP
+    with the intrinsics). The report folder is written in every case; the cameras file
+    only when every camera passes the checks.
+
+    Parameters
+    ----------
+    path
+        The TOML configuration (its ``[calibration]`` section; see this module).
+
+    Returns
+    -------
+    dict
+        ``{"cameras": Path, "report": Path, "results": {name: SheetCalibration}}``.
+
+    Raises
+    ------
+    CalibrationError
+        A camera that cannot be calibrated (sheet not numbered, too few or coplanar
+        targets, targets behind the camera: a mirrored numbering), or that fails a check
+        (centre inside the cell, reprojection RMS above ``rms_threshold``); the message
+        says what to fix.
+    ConfigurationError
+        A missing, unknown or misspelt key, a missing file.
+    """
+    from stereotriax import calibrate as cal
+    from stereotriax.errors import CalibrationError
+    from stereotriax.io import read_image
+
+    cc = load_calibration_config(path)
+    results = {}
+    for name, c in cc.cameras.items():
+        intrinsics = None
+        if c["intrinsics"] is not None:
+            it = c["intrinsics"]
+            views = [read_image(p) for p in it["images"]]
+            ic = cal.calibrate_intrinsics_opencv(views, it["pattern"], flags=it["flags"])
+            log.info("camera %s: %r", name, ic)
+            intrinsics = ic.camera
+        results[name] = cal.calibrate_camera_from_photos(
+            c["photos"], cc.known_xyz, name=name, grid=cc.grid, intrinsics=intrinsics,
+            distortion=c["distortion"], min_points=cc.min_points,
+        )  # fmt: skip
+        r = results[name]
+        log.info(
+            "camera %s: RMS %.3f px over %d targets, %.1f mm from the cell axis",
+            name, r.rms_px, r.n_points, r.distance_from_axis,
+        )  # fmt: skip
+    problems = cal.calibration_problems(
+        results, rms_threshold=cc.rms_threshold, cell_outer_radius=cc.cell_outer_radius
+    )
+    settings = {
+        "sheet": cc.sheet_name,
+        "rms_threshold_px": cc.rms_threshold,
+        "cell_outer_radius_mm": cc.cell_outer_radius,
+    }
+    cal.write_calibration_report(cc.report, results, problems=problems, settings=settings)
+    if problems:
+        raise CalibrationError(
+            "calibration refused (report in " + str(cc.report) + "):\n  " + "\n  ".join(problems)
+        )
+    facts = {n: {**r.facts(), "sheet": cc.sheet_name} for n, r in results.items()}
+    io.save_cameras(cc.output, {n: r.camera for n, r in results.items()}, calibration=facts)
+    return {"cameras": cc.output, "report": cc.report, "results": results}
