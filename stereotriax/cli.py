@@ -20,20 +20,44 @@ def _print_demo(summary: dict) -> None:
         f"stereotriax {__version__} demo: front face, stereo pair {summary['cameras']}, "
         f"through the water-filled cell, scale {summary['scale']}"
     )
-    print(f"  targets triangulated: {summary['targets_tracked']}")
+    print(f"  project written to {summary['out_dir']}/ (sheet, photos, log.csv, TOML files)")
+    print("  stereotriax calibrate calibrate.toml: camera centre error vs truth")
+    for name, c in summary["calibration"].items():
+        print(
+            f"    {name}: {c['centre_error_mm']:.3f} mm (reprojection RMS {c['rms_px']:.3f} px, "
+            f"{c['n_points']} targets)"
+        )
+    cell = summary["cell"]
+    if cell["rendered_differs"]:
+        print("  the rendered cell differs from the nominal one in test.toml:")
+        for d in cell["rendered_differs"]:
+            print(f"    {d}")
+    else:
+        print(f"  the rendered cell is the nominal one in test.toml ({cell['nominal']})")
+    print(f"  stereotriax run test.toml: {summary['targets_tracked']} targets triangulated")
+    print(
+        "  axial strain error vs truth, largest over all frames: "
+        f"{summary['axial_strain_max_abs_error']:.2e}"
+    )
     print("  precision, relative displacement of stationary targets (1 sd per frame):")
     print(f"    x {p['x'] * 1e3:.2f} um   y {p['y'] * 1e3:.2f} um   z {p['z'] * 1e3:.2f} um")
-    for name, st in summary["stiffness"].items():
-        print(
-            f"  {name}: {st['frames']} frames to {st['max_strain_percent']:.3f} % axial strain;"
-            f" stiffness error vs truth (above 0.01 %): median "
-            f"{st['median_abs_stiffness_error_percent']:.2f} %, max "
-            f"{st['max_abs_stiffness_error_percent']:.2f} %"
-        )
+    st = summary["stiffness"]
+    big = st["max_abs_error_percent_from_0.2%"]
+    print(
+        f"  stiffness (secant, image strain, q from the log): {st['frames']} frames to "
+        f"{st['max_strain_percent']:.2f} % axial strain; error vs truth: max "
+        + (f"{big:.3f} %" if big is not None else "n/a")
+        + " from 0.2 % strain, median "
+        f"{st['median_abs_error_percent_above_0.01%']:.3f} % / max "
+        f"{st['max_abs_error_percent_above_0.01%']:.3f} % above 0.01 %"
+    )
     sec = summary["seconds"]
-    print(f"  time: render {sec['render']} s, measure {sec['measure']} s, total {sec['total']} s")
+    print(
+        f"  time: project {sec['project']} s, calibrate {sec['calibrate']} s, "
+        f"run {sec['run']} s, total {sec['total']} s"
+    )
     out = summary["out_dir"]
-    print(f"  wrote {out}/results.nc, {out}/demo.png, {out}/summary.json and the images")
+    print(f"  wrote {out}/results.nc, {out}/demo.png, {out}/summary.json")
 
 
 def _demo(args) -> int:

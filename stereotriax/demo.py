@@ -1,18 +1,37 @@
-"""The built-in demonstration: a small synthetic triaxial test, measured end to end.
+"""The built-in demonstration and tutorial: a synthetic test, measured as a user would.
 
-:func:`run_demo` renders the front face of a dotted specimen through the water-filled
-cell with a stereo pair (reduced resolution), for three series: the specimen at rest
-(to measure precision), one undrained small-strain cycle to 0.05 %, and monotonic
-undrained loading. Each series is written as JPEG files with EXIF time, read back
-through :class:`~stereotriax.io.ImageSeries`, detected, tracked, triangulated through
-the cell and turned into strains; the image-based stiffness is compared with the law
-the synthetic specimen obeys. Nothing here is typed in: every number the summary
-prints is measured against the synthetic truth.
+:func:`run_demo` first writes a project folder that looks like a real test's
+(:func:`make_project`):
+
+``sheet/``
+    The calibration sheet (``sheet.pdf``, ``sheet.svg``, ``sheet.csv``), as
+    ``stereotriax sheet`` writes it.
+``calibration/<camera>/``
+    One photo of that sheet wrapped on the cell, per camera (rendered in air: the
+    sheet is outside the cell).
+``photos/<camera>/``
+    The test photographs, JPEG with EXIF times: the specimen at rest, then undrained
+    monotonic loading, seen through the water-filled cell by the front stereo pair.
+``log.csv``
+    The loading frame's test log (``datetime, load_kN, cell_kPa, pore_kPa,
+    ext_disp_mm, dV_mm3``).
+``calibrate.toml``, ``test.toml``
+    The configurations of ``stereotriax calibrate`` and ``stereotriax run``, with the
+    nominal cell a user would type.
+
+It then measures the project through the very code paths of those commands
+(:func:`stereotriax.config.calibrate_config`, :func:`stereotriax.config.run_config`)
+and computes the stiffness from the results file and the log CSV with
+:mod:`stereotriax.triaxial`. No true camera, true cell or other truth enters the
+measurement; the synthetic truth only scores the summary (calibration error of each
+camera centre, axial strain error, stiffness error, precision).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+import math
 import time as _time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,22 +40,54 @@ import numpy as np
 import xarray as xr
 
 from stereotriax import io, triaxial
-from stereotriax.rig import Face, Measurement, Test
-from stereotriax.targets import TargetGrid
-from stereotriax.tracking import HybridTracker
 
-__all__ = ["DemoSettings", "run_demo"]
+__all__ = ["DemoSettings", "make_project", "run_demo", "specimen_and_log_sections"]
 
 log = logging.getLogger(__name__)
+
+#: The test log's column names (our name -> the CSV's), as a loading frame might write.
+LOG_COLUMNS = {
+    "time": "datetime",
+    "axial_load": "load_kN",
+    "cell_pressure": "cell_kPa",
+    "pore_pressure": "pore_kPa",
+    "ram_displacement": "ext_disp_mm",
+    "volume_change": "dV_mm3",
+}
+
+#: What a user types for the cell (the paper's acrylic cell, nominal values).
+NOMINAL_CELL = {"outer_radius": 133.0, "inner_radius": 115.0}
+#: What a user measures of the specimen with calipers (mm).
+NOMINAL_SPECIMEN = {"height": 150.0, "diameter": 75.0}
+
+#: Switch on once ``stereotriax run`` reads [specimen] and [log] (see
+#: :func:`specimen_and_log_sections`).
+WRITE_SPECIMEN_AND_LOG = False
 
 
 @dataclass(frozen=True, kw_only=True)
 class DemoSettings:
-    """Size of the demo. The default runs in about two minutes on two cores."""
+    """Size of the demo. The default runs in about two minutes on two cores.
+
+    Parameters
+    ----------
+    scale : float
+        Image resolution relative to the paper's cameras (0.25: 912 x 1216 px).
+    n_stationary : int
+        Photos of the specimen at rest before loading (precision).
+    stationary_interval : float
+        Seconds between them.
+    monotonic_max : float
+        Largest axial strain of the loading (fraction).
+    monotonic_intervals : tuple of (strain, seconds)
+        Photo interval up to each strain.
+    seed : int
+        Seed of every random draw (noise of the photos).
+    """
 
     scale: float = 0.25
     n_stationary: int = 6
-    cycle_interval: float = 120.0
+    stationary_interval: float = 10.0
     monotonic_max: float = 0.02
     monotonic_intervals: tuple = ((0.002, 120.0), (0.02, 900.0))
     seed: int = 2026
@@ -45,154 +96,399 @@ class DemoSettings:
     def quick(cls) -> DemoSettings:
         """A smaller demo for tests: fewer frames, same resolution."""
         return cls(
-            n_stationary=4,
-            cycle_interval=300.0,
-            monotonic_max=0.01,
-            monotonic_intervals=((0.002, 240.0), (0.01, 1800.0)),
+            n_stationary=3,
+            monotonic_max=0.004,
+            monotonic_intervals=((0.002, 400.0), (0.004, 1200.0)),
         )
 
 
-def _render(rig, specimen, stage_deformation, times, out: Path, rng, noise):
-    from stereotriax.synthetic.render import render_series
+# --- the delayed loading: rest frames first ---------------------------------------------
 
-    series = render_series(
-        rig, specimen, stage_deformation, times, rng=rng, noise=noise, out_dir=out
+
+def _delayed(deformation, delay: float):
+    """``deformation`` started ``delay`` seconds late (at rest before)."""
+    from stereotriax.synthetic.deform import Deformation
+
+    @dataclass(frozen=True, kw_only=True)
+    class Delayed(Deformation):
+        inner: Deformation
+        delay: float
+
+        def _apply(self, xyz, t):
+            return self.inner._apply(xyz, max(float(t) - self.delay, 0.0))
+
+        def _invert(self, xyz, t):
+            return self.inner._invert(xyz, max(float(t) - self.delay, 0.0))
+
+        def strain(self, Y, t=0.0):
+            return self.inner.strain(Y, max(float(t) - self.delay, 0.0))
+
+    return Delayed(inner=deformation, delay=float(delay))
+
+
+# --- the project folder -------------------------------------------------------------
+
+
+def _calibrate_toml(sheet) -> str:
+    return f"""# stereotriax calibrate calibrate.toml
+# Calibrates each camera from its photo(s) of the calibration sheet wrapped on the cell
+# and writes cameras.json (read by test.toml) and the report folder calibration-report/.
+
+[calibration]
+output = "cameras.json"          # the cameras file `stereotriax run` reads
+report = "calibration-report"    # RMS, worst residuals, residual figures, camera centres
+cell_outer_radius = {sheet.outer_radius:g}          # mm: every camera must stand outside the cell
+rms_threshold = 0.3              # px: refuse a camera whose reprojection RMS is larger
+distortion = "none"              # "none", "k1", "k1k2" or "brown"
+
+[calibration.sheet]
+csv = "sheet/sheet.csv"          # written by `stereotriax sheet` with the printed sheet
+
+[[calibration.cameras]]
+name = "front_left"
+photos = ["calibration/front_left"]   # files, folders or glob patterns
+
+[[calibration.cameras]]
+name = "front_right"
+photos = ["calibration/front_right"]
+"""
+
+
+def specimen_and_log_sections() -> str:
+    """The ``[specimen]`` and ``[log]`` tables of the demo's ``test.toml``.
+
+    Written into ``test.toml`` when :data:`WRITE_SPECIMEN_AND_LOG` is on, i.e. once
+    ``stereotriax run`` reads them (the run goes to the stiffness by itself).
+    """
+    cols = "\n".join(f'{k} = "{v}"' for k, v in LOG_COLUMNS.items())
+    return f"""
+[specimen]
+height = {NOMINAL_SPECIMEN["height"]:g}          # H0, mm (initial height)
+diameter = {NOMINAL_SPECIMEN["diameter"]:g}         # D0, mm (initial diameter)
+
+[log]                          # the loading frame's test log
+path = "log.csv"
+time_offset = 0.0              # s added to the log's clock to put it on the photos'
+[log.columns]                  # our name -> the CSV's column
+{cols}
+"""
+
+
+def _test_toml(n_stationary: int) -> str:
+    R, r = NOMINAL_CELL["outer_radius"], NOMINAL_CELL["inner_radius"]
+    text = f"""# stereotriax run test.toml
+# Measures the test photographs with the cameras calibrated by calibrate.toml.
+
+[output]
+path = "results.nc"
+
+[grid]                        # the dots on the membrane
+layout = "square"
+row_colour = "red"
+column_colour = "green"
+
+[tracker]
+method = "icgn"
+
+[test]
+stationary = [0, {n_stationary}]        # photos at rest before loading: precision
+chunk = 25
+
+[[faces]]
+name = "front"
+calibration = "cameras.json"
+# the nominal cell (acrylic 1.49, water 1.33 by default)
+cell = {{ outer_radius = {R:g}, inner_radius = {r:g} }}
+
+[[faces.cameras]]
+name = "front_left"
+images = "photos/front_left"
+
+[[faces.cameras]]
+name = "front_right"
+images = "photos/front_right"
+"""
+    if WRITE_SPECIMEN_AND_LOG:
+        text += specimen_and_log_sections()
+    return text
+
+
+def _write_log(path: Path, stage, times: np.ndarray, delay: float, start) -> None:
+    """The test log at the photo times: at rest before ``delay``, then the stage's."""
+    lg = stage.log
+    t_stage = np.clip(times - delay, 0.0, None)
+    stamps = np.datetime64(start, "ms") + np.round(times * 1000).astype("timedelta64[ms]")
+    cols = {
+        "axial_load": "{:.6f}",
+        "cell_pressure": "{:.3f}",
+        "pore_pressure": "{:.3f}",
+        "ram_displacement": "{:.6f}",
+        "volume_change": "{:.3f}",
+    }
+    values = {k: np.interp(t_stage, stage.times, lg[k].values) for k in cols}
+    lines = [",".join(LOG_COLUMNS[k] for k in ("time", *cols))]
+    for i, s in enumerate(stamps):
+        row = [str(s).replace("T", " ")] + [fmt.format(values[k][i]) for k, fmt in cols.items()]
+        lines.append(",".join(row))
+    path.write_text("\n".join(lines) + "\n")
+
+
+@dataclass(frozen=True, eq=False)
+class _Truth:
+    """What the synthetic laboratory knows; used only to score the summary."""
+
+    rig: object
+    stage: object
+    law: object
+    times: np.ndarray
+    delay: float
+    eps_a: np.ndarray  # true global axial strain at every photo
+
+
+def make_project(out_dir, *, settings: DemoSettings | None = None):
+    """Write the demo's project folder (see the module docstring).
+
+    Returns
+    -------
+    _Truth
+        The synthetic truth (cameras, stage, law), for scoring only.
+    """
+    from stereotriax import synthetic
+    from stereotriax.sheet import CalibrationSheet
+    from stereotriax.synthetic.noise import CameraNoise
+    from stereotriax.synthetic.render import DEFAULT_START, render_calibration, render_series
+    from stereotriax.synthetic.rig import calibration_sheet, paper_rig
+
+    s = settings or DemoSettings()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(s.seed)
+    rig = paper_rig(scale=s.scale, faces=("front",))
+    noise = CameraNoise()
+
+    sheet = CalibrationSheet(outer_radius=NOMINAL_CELL["outer_radius"])
+    sheet.write(out / "sheet")
+    render_calibration(
+        rig, calibration_sheet(sheet=sheet), rng=rng, noise=noise, out_dir=out / "calibration"
     )
-    return series
+
+    specimen = synthetic.Specimen()
+    law = synthetic.ModifiedHyperbola.kasaoka()
+    stage = synthetic.monotonic_undrained(
+        law,
+        eps_max=s.monotonic_max,
+        intervals=s.monotonic_intervals,
+        height=specimen.height,
+        radius=specimen.radius,
+    )
+    delay = s.n_stationary * s.stationary_interval
+    times = np.concatenate(
+        [np.arange(s.n_stationary) * s.stationary_interval, delay + stage.times]
+    )
+    render_series(
+        rig,
+        specimen,
+        _delayed(stage.deformation, delay),
+        times,
+        rng=rng,
+        noise=noise,
+        out_dir=out / "photos",
+        start=DEFAULT_START,
+    )
+    _write_log(out / "log.csv", stage, times, delay, DEFAULT_START)
+    (out / "calibrate.toml").write_text(_calibrate_toml(sheet))
+    (out / "test.toml").write_text(_test_toml(s.n_stationary))
+    eps_true = np.interp(np.clip(times - delay, 0, None), stage.times, stage.truth["eps_a"].values)
+    return _Truth(rig=rig, stage=stage, law=law, times=times, delay=delay, eps_a=eps_true)
 
 
-def _measure(test: Test, folder: Path, cams, *, stationary=None) -> Measurement:
-    series = {c: io.ImageSeries.from_folder(folder / c, camera=c) for c in cams}
-    times = series[cams[0]].times
-    elapsed = (times - times[0]) / np.timedelta64(1, "s")
-    m = test.measure({c: s.paths for c, s in series.items()}, times=elapsed, stationary=stationary)
-    return m
+# --- measuring it as a user would ---------------------------------------------------
 
 
-def _image_axial_strain(m: Measurement, domain: str = "whole") -> np.ndarray:
-    eps = m.axial["eps_a"].sel(domain=domain)
+def _image_axial_strain(m) -> np.ndarray:
+    eps = m.axial["eps_a"].sel(domain="whole")
     if "face" in eps.dims:
         eps = eps.mean("face")
     return np.asarray(eps.values, dtype=float)
 
 
+def stiffness_from_files(results, log_csv, photos, *, H0: float, D0: float):
+    """Secant stiffness from a results file, the test log CSV and the photos' clock.
+
+    Parameters
+    ----------
+    results
+        ``stereotriax run``'s results file.
+    log_csv
+        The test log, with the demo's column names (:data:`LOG_COLUMNS`).
+    photos
+        The first camera's photo folder: its first EXIF time is the clock origin of
+        the results' ``time`` (s).
+    H0, D0
+        Specimen height and diameter, mm.
+
+    Returns
+    -------
+    curve : xarray.Dataset
+        Over ``time``: ``eps_a`` (1, image regression axial strain over the whole
+        height), ``q`` (kPa, from the log), ``E_sec`` (MPa).
+    measurement : Measurement
+        The results file, opened.
+    """
+    from stereotriax.rig import Measurement
+
+    m = Measurement.open(results)
+    eps_img = _image_axial_strain(m)
+    t_res = np.asarray(m.points["time"].values, dtype=float)
+    t0 = io.ImageSeries.from_folder(photos).times[0]
+    lg = triaxial.read_test_log(log_csv, columns=LOG_COLUMNS)
+    lg = lg.assign_coords(time=(lg["time"].values - t0) / np.timedelta64(1, "s"))
+    at = triaxial.align(lg, t_res)
+    q = np.asarray(triaxial.global_strains(at, H0=H0, D0=D0)["q"].values)
+    sec = triaxial.secant_modulus(q, eps_img, min_strain=1e-5)
+    return xr.Dataset(
+        {
+            "eps_a": ("time", eps_img, {"units": "1"}),
+            "q": ("time", q, {"units": "kPa"}),
+            "E_sec": ("time", sec["E_sec"].values, {"units": "MPa"}),
+        },
+        coords={"time": ("time", t_res, {"units": "s"})},
+    ), m
+
+
+def _cell_difference(rig_cell) -> list[str]:
+    """Where the rendered cell differs from the nominal one in test.toml."""
+    from stereotriax.refraction import RefractiveCell
+
+    nominal = RefractiveCell(**NOMINAL_CELL)
+    out = []
+    for f in dataclasses.fields(RefractiveCell):
+        a, b = getattr(rig_cell, f.name), getattr(nominal, f.name)
+        if not np.allclose(np.asarray(a, float), np.asarray(b, float), rtol=0, atol=1e-12):
+            out.append(f"{f.name}: rendered {a}, nominal {b}")
+    return out
+
+
 def run_demo(out_dir="stereotriax-demo", *, settings: DemoSettings | None = None) -> dict:
-    """Render, measure and assess a small synthetic triaxial test.
+    """Write the demo project, calibrate and measure it as a user would, score it.
 
     Parameters
     ----------
     out_dir
-        Folder for the images, ``results.nc`` and the PNG figures.
+        The project folder (created).
     settings
         Size of the demo (:class:`DemoSettings`); default the full demo.
 
     Returns
     -------
     dict
-        The summary: precision achieved (mm), stiffness errors against the truth
-        (per cent), counts and timings.
+        The summary: calibration error of each camera centre (mm), axial strain
+        error, stiffness error (per cent, at 0.2 % strain and above and over all
+        frames above 0.01 %), precision of stationary targets (mm), counts, timings
+        and the files written.
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from stereotriax import plot, synthetic
-    from stereotriax.synthetic.noise import CameraNoise
-    from stereotriax.synthetic.rig import paper_rig
+    from stereotriax import plot
+    from stereotriax.config import calibrate_config, run_config
 
     s = settings or DemoSettings()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     clock = _time.perf_counter()
-    rng = np.random.default_rng(s.seed)
+    truth = make_project(out, settings=s)
+    t_project = _time.perf_counter() - clock
 
-    specimen = synthetic.Specimen()
-    rig = paper_rig(scale=s.scale, faces=("front",))
-    cams = list(rig.cameras)
-    noise = CameraNoise()
-    law = synthetic.ModifiedHyperbola.kasaoka()
-    cycle = synthetic.small_strain_cycles(law, n_cycles=1, photo_interval=s.cycle_interval)
-    mono = synthetic.monotonic_undrained(
-        law, eps_max=s.monotonic_max, intervals=s.monotonic_intervals
+    # --- the measurement: what `stereotriax calibrate` and `stereotriax run` do ---
+    t0 = _time.perf_counter()
+    cal = calibrate_config(out / "calibrate.toml")
+    t_cal = _time.perf_counter() - t0
+    t0 = _time.perf_counter()
+    results = run_config(out / "test.toml", progress=False)
+    curve, m = stiffness_from_files(
+        results,
+        out / "log.csv",
+        out / "photos" / "front_left",
+        H0=NOMINAL_SPECIMEN["height"],
+        D0=NOMINAL_SPECIMEN["diameter"],
     )
+    t_run = _time.perf_counter() - t0
 
-    face = Face(name="front", cameras={c: rig.cameras[c] for c in cams}, cell=rig.cell)
-    grid = TargetGrid(layout=specimen.grid, row_colour="red", column_colour="green")
-    test = Test([face], grid=grid, tracker=HybridTracker(progress=False), chunk=25)
-
-    t_render = t_measure = 0.0
-    results = {}
-    for name, deformation, times in (
-        ("stationary", None, np.arange(s.n_stationary) * 10.0),
-        ("cycle", cycle.deformation, cycle.times),
-        ("monotonic", mono.deformation, mono.times),
-    ):
-        folder = out / "images" / name
-        t0 = _time.perf_counter()
-        _render(rig, specimen, deformation, times, folder, rng, noise)
-        t1 = _time.perf_counter()
-        results[name] = _measure(
-            test, folder, cams, stationary=slice(None) if name == "stationary" else None
-        )
-        t_measure += _time.perf_counter() - t1
-        t_render += t1 - t0
-        log.info("%s: %d frames rendered and measured", name, len(times))
-
-    # precision of the stationary series: relative displacement, raw
-    prec = results["stationary"].precision.sel(reference="relative", window=1)
+    # --- the score: the synthetic truth against what was measured ---
+    cams = io.load_cameras(cal["cameras"])
+    info = io.load_calibration_info(cal["cameras"])
+    calib = {
+        n: {
+            "centre_error_mm": float(np.linalg.norm(cams[n].center - truth.rig.cameras[n].center)),
+            "rms_px": float(info[n]["rms_px"]),
+            "n_points": int(info[n]["n_points"]),
+        }
+        for n in cams
+    }
+    eps_img = curve["eps_a"].values
+    eps_true = truth.eps_a
+    strain_err = eps_img - eps_true
+    loaded = eps_true > 1e-4  # above 0.01 %: resolution is not the question there
+    big = eps_true >= 2e-3
+    # same q for both: the stiffness error is the image strain's, E_img / E_true - 1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        err = 100.0 * (eps_true / eps_img - 1.0)
+    stiff = {
+        "frames": int(eps_true.size),
+        "max_strain_percent": float(100 * eps_true.max()),
+        "max_abs_error_percent_from_0.2%": float(np.max(np.abs(err[big]))) if big.any() else None,
+        "median_abs_error_percent_above_0.01%": float(np.median(np.abs(err[loaded]))),
+        "max_abs_error_percent_above_0.01%": float(np.max(np.abs(err[loaded]))),
+    }
+    prec = m.precision.sel(reference="relative", window=1)
     precision = {a: float(prec[f"mean_sd_{a}"].mean()) for a in "xyz"}
 
-    # stiffness: q from the test log, strain from the images (regression over H)
-    summary_stiffness = {}
-    curves = []
-    for name, stage in (("cycle", cycle), ("monotonic", mono)):
-        m = results[name]
-        eps_img = _image_axial_strain(m)
-        log_at = triaxial.align(stage.log, m.points["time"].values)
-        q = np.asarray(triaxial.global_strains(log_at, H0=stage.height, D0=2 * stage.radius)["q"])
-        eps_true = np.asarray(stage.truth["eps_a"].values)
-        big = eps_true > 1e-4  # above 0.01 %: resolution is not the question there
-        if name == "cycle":
-            big &= np.arange(eps_true.size) <= int(np.argmax(eps_true))
-        err = 100.0 * (eps_true[big] / eps_img[big] - 1.0)  # E_img / E_true - 1
-        summary_stiffness[name] = {
-            "frames": int(eps_true.size),
-            "max_strain_percent": float(100 * eps_true.max()),
-            "median_abs_stiffness_error_percent": float(np.median(np.abs(err))),
-            "max_abs_stiffness_error_percent": float(np.max(np.abs(err))),
-            "strain_rmse": float(np.sqrt(np.mean((eps_img - eps_true) ** 2))),
-        }
-        curves.append(xr.Dataset({"eps_a": ("time", eps_img), "q": ("time", q)}))
-
-    curve = triaxial.degradation_curve(curves, min_strain=1e-5)
-    m = results["monotonic"]
-    m.to_netcdf(out / "results.nc")
-
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), layout="constrained")
-    plot.strain_map(m.strains, "eps_a", ax=axes[0], radius=specimen.radius)
-    e = np.logspace(-5, np.log10(s.monotonic_max), 60)
+    plot.strain_map(m.strains, "eps_a", ax=axes[0], radius=37.5)
+    ok = np.isfinite(curve["E_sec"].values) & (eps_img > 1e-5)
+    e = np.logspace(-5, math.log10(s.monotonic_max), 60)
     plot.degradation_curve(
-        curve["eps_a"].values,
-        curve["E_sec"].values,
+        eps_img[ok],
+        curve["E_sec"].values[ok],
         ax=axes[1],
         label="images",
-        truth=(e, law.secant(e)),
+        truth=(e, truth.law.secant(e)),
     )
     fig.savefig(out / "demo.png", dpi=110)
     plt.close(fig)
 
+    differs = _cell_difference(truth.rig.cell)
     return {
         "out_dir": str(out),
-        "cameras": cams,
+        "cameras": list(cams),
         "scale": s.scale,
         "targets_tracked": int(np.isfinite(m.points["x"].isel(time=0)).sum()),
+        "calibration": calib,
+        "cell": {
+            "nominal": dict(NOMINAL_CELL),
+            "rendered_differs": differs,
+        },
+        "axial_strain_max_abs_error": float(np.max(np.abs(strain_err))),
         "precision_relative_mm": precision,
-        "stiffness": summary_stiffness,
+        "stiffness": stiff,
         "seconds": {
-            "render": round(t_render, 1),
-            "measure": round(t_measure, 1),
+            "project": round(t_project, 1),
+            "calibrate": round(t_cal, 1),
+            "run": round(t_run, 1),
             "total": round(_time.perf_counter() - clock, 1),
         },
-        "files": ["results.nc", "demo.png"],
+        "files": [
+            "sheet/sheet.pdf",
+            "sheet/sheet.svg",
+            "sheet/sheet.csv",
+            "calibrate.toml",
+            "test.toml",
+            "log.csv",
+            "cameras.json",
+            "calibration-report/",
+            "results.nc",
+            "demo.png",
+        ],
     }

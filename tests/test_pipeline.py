@@ -1,7 +1,5 @@
 """The pipeline end to end on rendered synthetic images: rig, io, config, CLI, demo."""
 
-import json
-
 import numpy as np
 import pytest
 import xarray as xr
@@ -247,14 +245,3 @@ def test_face_needs_two_cameras(lab):
     cams = dict(list(lab["face"].cameras.items())[:1])
     with pytest.raises(ValueError, match="at least two"):
         Face(name="front", cameras=cams)
-
-
-@pytest.mark.slow
-def test_demo_recovers_stiffness(tmp_path):
-    from stereotriax.demo import DemoSettings, run_demo
-
-    summary = run_demo(tmp_path, settings=DemoSettings.quick())
-    for stage in summary["stiffness"].values():
-        assert stage["max_abs_stiffness_error_percent"] < 5.0
-    assert (tmp_path / "results.nc").exists() and (tmp_path / "demo.png").exists()
-    json.dumps(summary)  # the summary is plain data
