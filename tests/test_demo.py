@@ -6,15 +6,21 @@ project folder's files alone.
 """
 
 import json
+import re
+import shutil
+from pathlib import Path
 
+import numpy as np
 import pytest
 
 from stereotriax import io
-from stereotriax.config import check_keys
+from stereotriax.config import check_keys, load_calibration_config, load_config
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.slow
-def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path):
+def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch):
     from stereotriax.demo import DemoSettings, run_demo
 
     summary = run_demo(tmp_path, settings=DemoSettings.quick())
@@ -42,6 +48,22 @@ def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path):
     assert head == ["datetime", "load_kN", "cell_kPa", "pore_kPa", "ext_disp_mm", "dV_mm3"]
     assert len(list((tmp_path / "photos" / "front_left").glob("*.jpg"))) == st["frames"]
     assert io.exif_time(next((tmp_path / "photos" / "front_right").glob("*.jpg"))) is not None
+    # the commented examples are this project's configuration files
+    for name, load in (("calibrate.toml", load_calibration_config), ("test.toml", load_config)):
+        shutil.copy(ROOT / "examples" / name, tmp_path / f"example_{name}")
+        load(tmp_path / f"example_{name}")
+    # the docs' Jupyter cell runs on the project and gives the law's secant stiffness
+    text = (ROOT / "docs" / "measuring.md").read_text()
+    block = re.findall(r"```python\n(.*?)```", text, flags=re.S)[0]
+    monkeypatch.chdir(tmp_path)
+    ns = {}
+    exec(compile(block, "measuring.md", "exec"), ns)
+    from stereotriax.synthetic import ModifiedHyperbola
+
+    eps, E = ns["eps_a"].values, ns["E"].values
+    big = eps > 2e-3 - 1e-4
+    true = ModifiedHyperbola.kasaoka().secant(eps[big])  # at the measured strain
+    assert big.any() and np.all(np.abs(E[big] / true - 1) < 0.01), (E[big], true)
 
 
 def test_demo_toml_files_are_valid(tmp_path):
