@@ -197,3 +197,59 @@ def test_sheet_command_writes_the_files(tmp_path, capsys):
     for ext in ("pdf", "svg", "csv"):
         assert (tmp_path / f"sheet.{ext}").stat().st_size > 1000
     assert main(["sheet", "--out", str(tmp_path), "--pitch", "3", "--dot-diameter", "4"]) == 2
+
+
+def _chessboard_views(cam, rng, n=8, squares=(10, 7), size=10.0):
+    """Photos of a planar chessboard (9 x 6 inner corners) at tilted poses, drawn by ``cam``.
+
+    The board is drawn by projecting its squares with the camera's own intrinsics at
+    poses 110-150 mm in front of it, tilted 15-35 degrees.
+    """
+    import cv2
+    from scipy.spatial.transform import Rotation
+
+    from stereotriax.camera import PinholeCamera
+
+    w, h = cam.size
+    nx, ny = squares
+    out = []
+    for k in range(n):
+        ang = np.radians(rng.uniform(15, 35)) * np.array([np.cos(k), np.sin(k), 0.0])
+        R = Rotation.from_rotvec(ang).as_matrix()
+        centre = np.array([rng.uniform(-10, 10), rng.uniform(-10, 10), rng.uniform(110, 150)])
+        t = centre - R @ np.array([nx * size / 2, ny * size / 2, 0.0])
+        view = PinholeCamera(fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy, R=R, t=t, size=cam.size)
+        img = np.full((h, w), 230, np.uint8)
+        for i in range(nx):
+            for j in range(ny):
+                if (i + j) % 2:
+                    continue
+                sq = np.array([[i, j], [i + 1, j], [i + 1, j + 1], [i, j + 1]], float) * size
+                uv = view.project(np.column_stack([sq, np.zeros(4)]))
+                cv2.fillPoly(img, [np.round(uv * 16).astype(np.int32)], 25, cv2.LINE_AA, 4)
+        img = np.clip(img + rng.normal(0, 1.5, img.shape), 0, 255).astype(np.uint8)
+        out.append(img)
+    return out
+
+
+def test_calibrate_with_opencv_intrinsics_from_chessboard_views(lab):
+    root, rig = lab
+    name = "front_left"
+    cam = rig.cameras[name]
+    folder = root / "chessboard" / name
+    folder.mkdir(parents=True, exist_ok=True)
+    for k, img in enumerate(_chessboard_views(cam, np.random.default_rng(3), n=12)):
+        io.write_jpeg(folder / f"board_{k:02d}.jpg", img, quality=95)
+    path = _toml(root, "intr.toml", cams=(name,))
+    text = path.read_text().replace('output = "cameras.json"', 'output = "intr.json"')
+    text += (
+        f'[calibration.cameras.intrinsics]\nimages = "chessboard/{name}"\n'
+        'columns = 9\nrows = 6\nspacing = 10.0\nflags = ["fix_aspect_ratio", "zero_tangent_dist", '
+        '"fix_k3"]\n'
+    )
+    path.write_text(text)
+    out = calibrate_config(path)
+    got = io.load_cameras(out["cameras"])[name]
+    assert "solvePnP" in out["results"][name].report.message  # only the pose was fitted
+    assert got.fx == pytest.approx(cam.fx, rel=0.01)
+    assert np.linalg.norm(got.center - cam.center) < 0.5  # mm (measured 0.17)
