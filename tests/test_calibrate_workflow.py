@@ -97,13 +97,15 @@ def _write_csv(path, known):
     path.write_text("\n".join(lines) + "\n")
 
 
-def test_mirrored_numbering_is_refused(lab):
+def test_mirrored_numbering_is_refused(lab, capsys):
     root, _ = lab
     mirrored = {(r, -c): p for (r, c), p in SHEET.known_xyz().items()}
     _write_csv(root / "mirrored.csv", mirrored)
     path = _toml(root, "mirror.toml", sheet='csv = "mirrored.csv"', cams=("front_left",))
     with pytest.raises(CalibrationError, match=r"behind the fitted camera.*mirrored"):
         calibrate_config(path)
+    assert main(["calibrate", str(path)]) == 2  # the command says so and fails
+    assert "behind the fitted camera" in capsys.readouterr().err
 
 
 def test_coplanar_coordinates_are_refused(lab):

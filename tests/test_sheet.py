@@ -173,6 +173,13 @@ def test_synthetic_lab_renders_the_csv(tmp_path, rng):
         # 29 px dots seen obliquely from 130 mm: the centroid of a projected disc is
         # off its projected centre by ~0.1 px (perspective bias, f r^2 / Z^2 order)
         assert np.median(err) < 0.15 and err.max() < 0.25, (name, np.median(err), err.max())
+    # the lab's own calibration truth of this sheet is the CSV, projected
+    from stereotriax.synthetic.render import calibration_truth
+
+    ct = calibration_truth(rig, calibration_sheet(sheet=sheet))
+    xyz = np.stack([ct.x.values, ct.y.values, ct.z.values], axis=1)
+    for r, c, p in zip(ct.row.values, ct.col.values, xyz, strict=True):
+        assert_allclose(known[(int(r), int(c))], p, rtol=0, atol=1e-6)
     # and the texture: dot colour at the CSV points, paper half a pitch away
     surf = calibration_sheet(sheet=sheet)
     th = np.array([math.atan2(p[0], p[2]) for p in known.values()])
