@@ -832,12 +832,12 @@ def _residual_figure(r: SheetCalibration, path) -> None:
         p["u"].values, p["v"].values, p["du"].values, -p["dv"].values, p["error"].values,
         angles="xy", scale_units="xy", scale=key / (0.04 * W), cmap="viridis",
     )  # fmt: skip
-    ax.quiverkey(q, 0.8, 1.02, key, f"{key:g} px", labelpos="E", coordinates="axes")
+    ax.quiverkey(q, 0.55, 1.03, key, f"residual {key:g} px", labelpos="E", coordinates="axes")
     ax.set_xlim(0, W)
     ax.set_ylim(H, 0)
     ax.set_aspect("equal")
     ax.set_xlabel("u (pixel)")
     ax.set_ylabel("v (pixel)")
-    ax.set_title(f"{r.name}: RMS {r.rms_px:.3f} px over {r.n_points} targets", fontsize=10)
+    fig.suptitle(f"{r.name}: RMS {r.rms_px:.3f} px over {r.n_points} targets", fontsize=10)
     fig.colorbar(q, ax=ax, label="reprojection error (pixel)", shrink=0.8)
     fig.savefig(path, dpi=100)
