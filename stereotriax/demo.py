@@ -188,7 +188,8 @@ row_colour = "red"
 column_colour = "green"
 
 [tracker]
-method = "icgn"
+method = "icgn"               # inverse compositional Gauss-Newton correlation
+order = 5                     # quintic B-splines: half the sub-pixel bias of cubic
 
 [test]
 stationary = [0, {n_stationary}]        # photos at rest before loading: precision

@@ -29,11 +29,10 @@ def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch):
     # distance of each calibrated camera centre from the true one, mm
     for name, c in summary["calibration"].items():
         assert c["centre_error_mm"] < 0.2, (name, c)
-    # image regression axial strain (whole height) against the true strain, every frame.
-    # The bar is 1e-5; at 1/4 scale the tracker's sub-pixel bias alone gives
-    # ~1.5e-5 in some frames with the TRUE cameras too (measured: calibrated and true
-    # cameras differ by < 3e-7), so the bar checked here is 2e-5.
-    assert summary["axial_strain_max_abs_error"] < 2e-5, summary
+    # image regression axial strain (whole height) against the true strain, every frame
+    # (measured 9.7e-6 at most; with icgn's cubic interpolant instead of the quintic the
+    # demo's test.toml asks for, the sub-pixel bias alone gives 1.5e-5, true cameras or not)
+    assert summary["axial_strain_max_abs_error"] < 1e-5, summary
     # secant stiffness (same q): within 0.5 % at 0.2 % axial strain and above
     st = summary["stiffness"]
     assert st["max_strain_percent"] >= 0.2
