@@ -397,7 +397,11 @@ def load_calibration_config(path) -> CalibrationConfig:
         check_keys(sheet, fields, "[calibration.sheet] (csv = 'sheet.csv', or these)")
         s = _build(CalibrationSheet, sheet, "calibration.sheet")
         known, name = s.known_xyz(), s.name
-    grid = _build(TargetGrid, cal.get("grid", {}), "calibration.grid")
+    grid_opts = dict(cal.get("grid", {}))
+    if "csv" not in sheet:  # the sheet's own reference colours unless stated
+        grid_opts.setdefault("row_colour", s.row_colour)
+        grid_opts.setdefault("column_colour", s.column_colour)
+    grid = _build(TargetGrid, grid_opts, "calibration.grid")
 
     cams_cfg = _need(cal, "cameras", "[calibration]", list)
     if not cams_cfg:

@@ -51,11 +51,10 @@ from stereotriax.errors import ConfigurationError
 
 __all__ = ["CalibrationSheet", "read_sheet_csv"]
 
-#: Printed colours (RGB in [0, 1]): background, plain dots, reference row, column.
+#: Printed colours (RGB in [0, 1]): background and plain dots (the reference row and
+#: column take their named colours from :data:`stereotriax.targets.NAMED_COLOURS`).
 _PAPER = (0.10, 0.10, 0.10)
 _DOT = (0.95, 0.95, 0.95)
-_RED = (0.85, 0.12, 0.10)
-_GREEN = (0.10, 0.75, 0.20)
 _LABEL_BAND = 16.0  # mm below the grid for the name and the scale bar
 
 
@@ -97,7 +96,9 @@ class CalibrationSheet:
     margin : float
         Paper round the outer dots' centres, mm.
     row_colour, column_colour : str
-        Names of the printed reference colours (as :class:`TargetGrid` takes them).
+        Names of the printed reference colours, from
+        :data:`stereotriax.targets.NAMED_COLOURS` (as :class:`TargetGrid` takes them);
+        the intersection dot has the column's colour.
     name : str or None
         Printed on the sheet and written in the CSV; None: built from the parameters.
 
@@ -157,6 +158,15 @@ class CalibrationSheet:
                 f"the sheet's dots span {math.degrees(span):.0f} degrees of the cell; a "
                 "sheet must cover less than half the circumference (fewer columns)"
             )
+        from stereotriax.targets import NAMED_COLOURS
+
+        for k in ("row_colour", "column_colour"):
+            if getattr(self, k) not in NAMED_COLOURS:
+                raise ValueError(
+                    f"{k} must be one of {sorted(NAMED_COLOURS)}; got {getattr(self, k)!r}"
+                )
+        if self.row_colour == self.column_colour:
+            raise ValueError("row_colour and column_colour must differ")
         for k in ("reference_height", "reference_angle"):
             if not math.isfinite(getattr(self, k)):
                 raise ValueError(f"{k} must be finite; got {getattr(self, k)!r}")
@@ -174,6 +184,20 @@ class CalibrationSheet:
     def radius(self) -> float:
         """Radius of the dots once wrapped: ``outer_radius + thickness``, mm."""
         return float(self.outer_radius + self.thickness)
+
+    @property
+    def row_rgb(self) -> tuple[float, float, float]:
+        """Printed RGB (in [0, 1]) of the reference row."""
+        from stereotriax.targets import NAMED_COLOURS
+
+        return tuple(NAMED_COLOURS[self.row_colour])
+
+    @property
+    def column_rgb(self) -> tuple[float, float, float]:
+        """Printed RGB (in [0, 1]) of the reference column and the intersection."""
+        from stereotriax.targets import NAMED_COLOURS
+
+        return tuple(NAMED_COLOURS[self.column_colour])
 
     @property
     def n_dots(self) -> int:
@@ -286,8 +310,8 @@ class CalibrationSheet:
         r, c = np.meshgrid(self.rows, self.cols, indexing="ij")
         r, c = r.ravel(), c.ravel()
         colours = np.tile(np.array(_DOT), (r.size, 1))
-        colours[r == 0] = _RED
-        colours[c == 0] = _GREEN
+        colours[r == 0] = self.row_rgb
+        colours[c == 0] = self.column_rgb
         return self.flat_xy(r, c), colours
 
     def _scale_bar(self) -> tuple[float, float, float]:

@@ -145,6 +145,13 @@ def test_sheet_arguments_checked(tmp_path):
         CalibrationSheet(n_columns=5, reference_column=5)
     with pytest.raises(ValueError, match="half the circumference"):
         CalibrationSheet(outer_radius=50.0, n_columns=40)
+    with pytest.raises(ValueError, match="row_colour must be one of"):
+        CalibrationSheet(row_colour="purple")
+    with pytest.raises(ValueError, match="must differ"):
+        CalibrationSheet(row_colour="green")
+    blue = CalibrationSheet(row_colour="blue", n_rows=5, n_columns=7)
+    _, _, _, fill = _svg_circles(blue.write_svg(tmp_path / "blue.svg"))
+    assert fill.count("#1a33d9") == 7 - 1  # NAMED_COLOURS["blue"], the origin is green
     bad = tmp_path / "bad.csv"
     bad.write_text("row,col,x\n0,0,1\n")
     with pytest.raises(ConfigurationError, match="x_mm"):

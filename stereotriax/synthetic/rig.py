@@ -349,9 +349,10 @@ class SheetSurface:
         return tuple(self.outside_colour)
 
     def _kind_colours(self) -> np.ndarray:
-        from ..sheet import _DOT, _GREEN, _RED
+        from ..sheet import _DOT
 
-        return np.array([_DOT, _RED, _GREEN, _GREEN])
+        s = self.sheet
+        return np.array([_DOT, s.row_rgb, s.column_rgb, s.column_rgb])
 
     def _lattice(self, theta, Y):
         """Fractional (row, col) of reference surface points."""
