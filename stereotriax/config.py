@@ -332,7 +332,9 @@ def _image_list(value, where: str, root: Path) -> list[Path]:
         if p.is_dir():
             found = sorted(q for q in p.iterdir() if q.suffix.lower() in _IMAGE_SUFFIXES)
         elif any(ch in item for ch in "*?["):
-            found = sorted(q for q in root.glob(item) if q.is_file())
+            import glob
+
+            found = sorted(Path(q) for q in glob.glob(str(p)) if Path(q).is_file())
         elif p.is_file():
             found = [p]
         else:

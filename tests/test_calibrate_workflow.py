@@ -84,6 +84,8 @@ def test_calibrate_from_sheet_parameters_and_cli(lab, capsys):
     root, rig = lab
     params = "outer_radius = 133.0\npitch = 10.0\ndot_diameter = 4.0\nn_rows = 15\nn_columns = 27"
     path = _toml(root, "params.toml", sheet=params, cams=("front_left",))
+    glob = '"sheet-photos/front_left/*.jpg"'  # photos by a glob pattern
+    path.write_text(path.read_text().replace('"sheet-photos/front_left"', glob))
     assert main(["calibrate", str(path)]) == 0
     text = capsys.readouterr().out
     assert "front_left: RMS" in text and "from the cell axis" in text
