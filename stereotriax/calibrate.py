@@ -624,6 +624,7 @@ def calibrate_camera_from_photos(
     intrinsics: PinholeCamera | None = None,
     distortion: str = "none",
     min_points: int = 30,
+    dot_diameter: float | None = None,
 ) -> SheetCalibration:
     """Detect, number and calibrate one camera from its photos of the calibration sheet.
 
@@ -650,6 +651,13 @@ def calibrate_camera_from_photos(
         Distortion fitted in the refinement (without ``intrinsics``).
     min_points : int
         Fewest matched targets accepted (over all photos).
+    dot_diameter : float, optional
+        Printed dot diameter, mm, of a sheet wrapped on a cylinder about the world
+        ``y`` axis (the cell). Given, the perspective offset of each dot's image
+        centroid from the image of its centre is predicted from the fitted camera
+        (the projected outline's area centroid) and the fit repeated twice with the
+        measured centroids corrected: on the demo's sheet this takes the camera
+        centre from 0.11 mm to under 0.01 mm of the truth. None: no correction.
 
     Returns
     -------
@@ -687,14 +695,23 @@ def calibrate_camera_from_photos(
         idx.append(np.full(uv.shape[0], k))
         labels.append(label)
     uv, xyz, rc = np.concatenate(uvs), np.concatenate(xyzs), np.concatenate(rcs)
+    kw = {
+        "size": size, "intrinsics": intrinsics, "distortion": distortion, "loss": "soft_l1",
+        "f_scale": 1.0, "min_points": min_points,
+    }  # fmt: skip
+    bias = np.zeros_like(uv)
     try:
-        cam, report = _calibrate_matched(
-            uv, xyz, size=size, intrinsics=intrinsics, distortion=distortion,
-            loss="soft_l1", f_scale=1.0, min_points=min_points,
-        )  # fmt: skip
+        cam, report = _calibrate_matched(uv, xyz, **kw)
+        if dot_diameter is not None:
+            _check_on_cylinder(xyz, name)
+        for _ in range(2 if dot_diameter is not None else 0):
+            # a dot's image centroid is not the image of its centre (perspective):
+            # predict the offset from the fitted camera and fit again
+            bias = _outline_bias(cam, xyz, float(dot_diameter))
+            cam, report = _calibrate_matched(uv - bias, xyz, **kw)
     except CalibrationError as exc:
         raise CalibrationError(f"camera {name!r}: {exc}") from exc
-    res = cam.project(xyz) - uv
+    res = cam.project(xyz) + bias - uv
     px = {"units": "pixel"}
     mm = {"units": "mm"}
     points = xr.Dataset(
@@ -718,6 +735,39 @@ def calibrate_camera_from_photos(
     return SheetCalibration(
         name=name, camera=cam, report=report, points=points, photos=tuple(labels)
     )
+
+
+def _check_on_cylinder(xyz: np.ndarray, name: str) -> None:
+    r = np.hypot(xyz[:, 0], xyz[:, 2])
+    if np.ptp(r) > 1e-3 * max(float(r.mean()), 1.0):
+        raise CalibrationError(
+            f"camera {name!r}: the perspective correction (dot_diameter) needs the dots on "
+            f"a cylinder about the cell axis; their radii span {r.min():.3f}-{r.max():.3f} mm"
+        )
+
+
+def _outline_bias(cam: PinholeCamera, xyz: np.ndarray, dot_diameter: float, n: int = 48):
+    """Image area centroid of each dot's outline minus the image of its centre, (m, 2) px.
+
+    The dots are circles of ``dot_diameter`` on the cylinder about the world ``y`` axis
+    through their centres ``xyz`` (m, 3): the outline ``theta = theta_c + r cos(phi) / R``,
+    ``y = y_c + r sin(phi)`` is projected and its polygon centroid taken (shoelace).
+    """
+    R = np.hypot(xyz[:, 0], xyz[:, 2])[:, None]
+    th = np.arctan2(xyz[:, 0], xyz[:, 2])[:, None]
+    phi = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    r = 0.5 * dot_diameter
+    T = th + (r / R) * np.cos(phi)
+    Y = xyz[:, 1:2] + r * np.sin(phi)
+    P = np.stack([R * np.sin(T), Y, R * np.cos(T)], axis=-1)
+    uv = cam.project(P.reshape(-1, 3)).reshape(xyz.shape[0], n, 2)
+    x, y = uv[..., 0], uv[..., 1]
+    x1, y1 = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
+    cross = x * y1 - x1 * y
+    area = 0.5 * cross.sum(axis=1)
+    cx = ((x + x1) * cross).sum(axis=1) / (6.0 * area)
+    cy = ((y + y1) * cross).sum(axis=1) / (6.0 * area)
+    return np.stack([cx, cy], axis=1) - cam.project(xyz)
 
 
 def calibration_problems(

@@ -266,6 +266,7 @@ def run_config(
 #     rms_threshold = 0.5              # px: refuse a camera whose reprojection RMS is above
 #     distortion = "none"              # "none", "k1", "k1k2" or "brown" (default for cameras)
 #     min_points = 30                  # fewest numbered targets per camera
+#     perspective_correction = true    # correct each dot's centroid for perspective
 #
 #     [calibration.sheet]              # the printed sheet: its CSV ...
 #     csv = "sheet/sheet.csv"
@@ -291,6 +292,7 @@ def run_config(
 __all__ += ["CalibrationConfig", "calibrate_config", "load_calibration_config"]
 
 _CAL_KEYS = {
+    "perspective_correction",
     "output",
     "report",
     "cell_outer_radius",
@@ -311,6 +313,7 @@ class CalibrationConfig:
     """A parsed, checked ``[calibration]`` section (see :func:`calibrate_config`)."""
 
     known_xyz: dict  # (row, col) -> (x, y, z) mm
+    dot_diameter: float | None  # mm, for the perspective correction (None: off)
     sheet_name: str
     grid: object  # TargetGrid
     cameras: dict  # name -> {"photos": [Path], "distortion": str, "intrinsics": dict | None}
@@ -356,7 +359,7 @@ def load_calibration_config(path) -> CalibrationConfig:
     """Read and check a calibration configuration; every error names the key at fault."""
     import dataclasses
 
-    from stereotriax.sheet import CalibrationSheet, read_sheet_csv
+    from stereotriax.sheet import CalibrationSheet, read_sheet_csv, sheet_csv_parameters
     from stereotriax.targets import TargetGrid
 
     path = Path(path)
@@ -395,10 +398,11 @@ def load_calibration_config(path) -> CalibrationConfig:
         with open(csv_path, encoding="utf-8") as fh:
             first = fh.readline()
         name = first[1:].strip() if first.startswith("#") else csv_path.name
+        dot = sheet_csv_parameters(csv_path).get("dot_diameter_mm")
     else:
         check_keys(sheet, fields, "[calibration.sheet] (csv = 'sheet.csv', or these)")
         s = _build(CalibrationSheet, sheet, "calibration.sheet")
-        known, name = s.known_xyz(), s.name
+        known, name, dot = s.known_xyz(), s.name, s.dot_diameter
     grid_opts = dict(cal.get("grid", {}))
     if "csv" not in sheet:  # the sheet's own reference colours unless stated
         grid_opts.setdefault("row_colour", s.row_colour)
@@ -440,9 +444,21 @@ def load_calibration_config(path) -> CalibrationConfig:
                 "flags": tuple(it.get("flags", ("fix_aspect_ratio",))),
             }
         cameras[cname] = {"photos": photos, "distortion": dist, "intrinsics": intr}
+    correct = cal.get("perspective_correction", True)
+    if not isinstance(correct, bool):
+        raise ConfigurationError(
+            f"[calibration].perspective_correction must be true or false; got {correct!r}"
+        )
+    if correct and dot is None:
+        raise ConfigurationError(
+            "[calibration] perspective_correction needs the dot diameter: the sheet CSV's "
+            "header has no dot_diameter_mm; give the sheet's parameters instead of csv, or "
+            "set perspective_correction = false"
+        )
     return CalibrationConfig(
-        known_xyz=known, sheet_name=name, grid=grid, cameras=cameras, output=output,
-        report=report, cell_outer_radius=radius, rms_threshold=rms, min_points=int(min_points),
+        known_xyz=known, dot_diameter=dot if correct else None, sheet_name=name, grid=grid,
+        cameras=cameras, output=output, report=report, cell_outer_radius=radius,
+        rms_threshold=rms, min_points=int(min_points),
     )  # fmt: skip
 
 
@@ -491,7 +507,7 @@ def calibrate_config(path) -> dict:
             intrinsics = ic.camera
         results[name] = cal.calibrate_camera_from_photos(
             c["photos"], cc.known_xyz, name=name, grid=cc.grid, intrinsics=intrinsics,
-            distortion=c["distortion"], min_points=cc.min_points,
+            distortion=c["distortion"], min_points=cc.min_points, dot_diameter=cc.dot_diameter,
         )  # fmt: skip
         r = results[name]
         log.info(

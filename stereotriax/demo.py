@@ -140,6 +140,7 @@ report = "calibration-report"    # RMS, worst residuals, residual figures, camer
 cell_outer_radius = {sheet.outer_radius:g}          # mm: every camera must stand outside the cell
 rms_threshold = 0.3              # px: refuse a camera whose reprojection RMS is larger
 distortion = "none"              # "none", "k1", "k1k2" or "brown"
+perspective_correction = true    # dots' image centroids corrected for perspective
 
 [calibration.sheet]
 csv = "sheet/sheet.csv"          # written by `stereotriax sheet` with the printed sheet

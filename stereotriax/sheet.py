@@ -49,7 +49,7 @@ import xarray as xr
 
 from stereotriax.errors import ConfigurationError
 
-__all__ = ["CalibrationSheet", "read_sheet_csv"]
+__all__ = ["CalibrationSheet", "read_sheet_csv", "sheet_csv_parameters"]
 
 #: Printed colours (RGB in [0, 1]): background and plain dots (the reference row and
 #: column take their named colours from :data:`stereotriax.targets.NAMED_COLOURS`).
@@ -479,4 +479,24 @@ def read_sheet_csv(path) -> dict[tuple[int, int], tuple[float, float, float]]:
         out[key] = val
     if len(out) < 6:
         raise ConfigurationError(f"sheet CSV {str(path)!r} holds {len(out)} dots; need >= 6")
+    return out
+
+
+def sheet_csv_parameters(path) -> dict[str, float]:
+    """The ``key=value`` parameters in a sheet CSV's ``#`` header, e.g. ``dot_diameter_mm``.
+
+    Empty when the header has none (a CSV written by other software).
+    """
+    out = {}
+    with open(Path(path), encoding="utf-8") as fh:
+        for line in fh:
+            if not line.startswith("#"):
+                break
+            for tok in line[1:].split():
+                key, eq, val = tok.partition("=")
+                if eq:
+                    try:
+                        out[key] = float(val)
+                    except ValueError:
+                        continue
     return out

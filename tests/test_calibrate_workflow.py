@@ -65,9 +65,10 @@ def test_calibrate_recovers_camera_centres(lab):
     cams = io.load_cameras(out["cameras"])
     info = io.load_calibration_info(out["cameras"])
     for name, true in rig.cameras.items():
-        # distance between the calibrated and the true camera centre, mm (world frame)
+        # distance between the calibrated and the true camera centre, mm (world frame);
+        # measured 0.0014 and 0.0053 mm (the issue's bar: 0.2 mm)
         err = float(np.linalg.norm(cams[name].center - true.center))
-        assert err < 0.2, (name, err)
+        assert err < 0.02, (name, err)
         assert 0 < info[name]["rms_px"] < 0.3 and info[name]["n_points"] >= 200
         assert info[name]["distance_from_axis_mm"] == pytest.approx(262.5, abs=0.5)
     rep = root / "report"
@@ -93,8 +94,29 @@ def test_calibrate_from_sheet_parameters_and_cli(lab, capsys):
     assert np.linalg.norm(cam.center - rig.cameras["front_left"].center) < 0.2
 
 
+def test_perspective_correction_is_what_brings_the_centres_in(lab):
+    """Without it, each dot's centroid is off the image of its centre by ~0.1 px."""
+    root, rig = lab
+    path = _toml(root, "nocorr.toml", extra="perspective_correction = false")
+    path.write_text(path.read_text().replace('output = "cameras.json"', 'output = "nc.json"'))
+    out = calibrate_config(path)
+    for name, true in rig.cameras.items():
+        err = float(np.linalg.norm(out["results"][name].centre - true.center))
+        assert 0.05 < err < 0.2, (name, err)  # measured 0.11 mm
+
+
+def test_perspective_correction_needs_the_dot_diameter(lab):
+    root, _ = lab
+    _write_csv(root / "nodot.csv", SHEET.known_xyz())
+    text = (root / "nodot.csv").read_text().replace("dot_diameter_mm=4", "")
+    (root / "nodot.csv").write_text(text)
+    path = _toml(root, "nodot.toml", sheet='csv = "nodot.csv"', cams=("front_left",))
+    with pytest.raises(ConfigurationError, match="dot_diameter_mm"):
+        load_calibration_config(path)
+
+
 def _write_csv(path, known):
-    lines = ["row,col,x_mm,y_mm,z_mm"]
+    lines = ["# a sheet written by hand dot_diameter_mm=4", "row,col,x_mm,y_mm,z_mm"]
     lines += [f"{r},{c},{x},{y},{z}" for (r, c), (x, y, z) in known.items()]
     path.write_text("\n".join(lines) + "\n")
 

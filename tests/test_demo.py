@@ -28,7 +28,7 @@ def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch):
     # the cameras the library calibrated itself from the rendered sheet photos:
     # distance of each calibrated camera centre from the true one, mm
     for name, c in summary["calibration"].items():
-        assert c["centre_error_mm"] < 0.2, (name, c)
+        assert c["centre_error_mm"] < 0.02, (name, c)  # the bar: 0.2 mm
     # image regression axial strain (whole height) against the true strain, every frame
     # (measured 9.7e-6 at most; with icgn's cubic interpolant instead of the quintic the
     # demo's test.toml asks for, the sub-pixel bias alone gives 1.5e-5, true cameras or not)
