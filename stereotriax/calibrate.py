@@ -551,8 +551,11 @@ class SheetCalibration:
     points : xarray.Dataset
         Over ``point`` (every matched target of every photo): ``u``, ``v`` (measured,
         pixel), ``du``, ``dv`` (projected minus measured, pixel), ``error`` (pixel),
-        ``x``, ``y``, ``z`` (the sheet's coordinates, mm); coordinates ``photo`` (index
-        into ``photos``), ``row``, ``col``.
+        ``x``, ``y``, ``z`` (the sheet's coordinates, mm), ``used`` (bool: in the fit;
+        False for dots too oblique for the perspective correction); coordinates
+        ``photo`` (index into ``photos``), ``row``, ``col``. With the perspective
+        correction, the model of a dot's centroid is the projected centre plus its
+        predicted offset.
     photos : tuple of str
         The photos used, in order.
     """
@@ -565,13 +568,14 @@ class SheetCalibration:
 
     @property
     def rms_px(self) -> float:
-        """Reprojection RMS over every matched target, pixel."""
-        return float(np.sqrt(np.mean(self.points["error"].values ** 2)))
+        """Reprojection RMS over the targets used in the fit, pixel."""
+        e = self.points["error"].values[self.points["used"].values]
+        return float(np.sqrt(np.mean(e**2)))
 
     @property
     def n_points(self) -> int:
-        """Number of matched targets used (over all photos)."""
-        return int(self.points.sizes["point"])
+        """Number of matched targets used in the fit (over all photos)."""
+        return int(self.points["used"].sum())
 
     @property
     def centre(self) -> np.ndarray:
@@ -655,9 +659,11 @@ def calibrate_camera_from_photos(
         Printed dot diameter, mm, of a sheet wrapped on a cylinder about the world
         ``y`` axis (the cell). Given, the perspective offset of each dot's image
         centroid from the image of its centre is predicted from the fitted camera
-        (the projected outline's area centroid) and the fit repeated twice with the
-        measured centroids corrected: on the demo's sheet this takes the camera
-        centre from 0.11 mm to under 0.01 mm of the truth. None: no correction.
+        (:func:`stereotriax.eccentricity.dot_offsets`) and the fit repeated three
+        times with the measured centroids corrected (dots seen more obliquely than
+        the offsets are trusted for are left out): on the demo's sheet this takes
+        the camera centres from 0.11 mm to under 0.01 mm of the truth. None: no
+        correction.
 
     Returns
     -------
@@ -700,15 +706,23 @@ def calibrate_camera_from_photos(
         "f_scale": 1.0, "min_points": min_points,
     }  # fmt: skip
     bias = np.zeros_like(uv)
+    used = np.ones(uv.shape[0], dtype=bool)
     try:
         cam, report = _calibrate_matched(uv, xyz, **kw)
         if dot_diameter is not None:
+            from stereotriax.eccentricity import correct_pixels, cylinder_normals, dot_offsets
+
             _check_on_cylinder(xyz, name)
-        for _ in range(2 if dot_diameter is not None else 0):
-            # a dot's image centroid is not the image of its centre (perspective):
-            # predict the offset from the fitted camera and fit again
-            bias = _outline_bias(cam, xyz, float(dot_diameter))
-            cam, report = _calibrate_matched(uv - bias, xyz, **kw)
+            normals, radii = cylinder_normals(xyz)
+            for _ in range(3):
+                # a dot's image centroid is not the image of its centre (perspective on
+                # the cylinder): predict the offset from the fitted camera, fit again
+                # with corrected centroids (dots too oblique to trust are left out)
+                off = dot_offsets(cam, xyz, normals, float(dot_diameter), radius=radii)
+                fixed = correct_pixels(uv, off, oblique="drop")
+                used = np.isfinite(fixed).all(axis=1)
+                cam, report = _calibrate_matched(fixed[used], xyz[used], **kw)
+            bias = np.where(used[:, None], off.offset, 0.0)
     except CalibrationError as exc:
         raise CalibrationError(f"camera {name!r}: {exc}") from exc
     res = cam.project(xyz) + bias - uv
@@ -721,6 +735,7 @@ def calibrate_camera_from_photos(
             "du": ("point", res[:, 0], px),
             "dv": ("point", res[:, 1], px),
             "error": ("point", np.hypot(res[:, 0], res[:, 1]), px),
+            "used": ("point", used),
             "x": ("point", xyz[:, 0], mm),
             "y": ("point", xyz[:, 1], mm),
             "z": ("point", xyz[:, 2], mm),
@@ -744,30 +759,6 @@ def _check_on_cylinder(xyz: np.ndarray, name: str) -> None:
             f"camera {name!r}: the perspective correction (dot_diameter) needs the dots on "
             f"a cylinder about the cell axis; their radii span {r.min():.3f}-{r.max():.3f} mm"
         )
-
-
-def _outline_bias(cam: PinholeCamera, xyz: np.ndarray, dot_diameter: float, n: int = 48):
-    """Image area centroid of each dot's outline minus the image of its centre, (m, 2) px.
-
-    The dots are circles of ``dot_diameter`` on the cylinder about the world ``y`` axis
-    through their centres ``xyz`` (m, 3): the outline ``theta = theta_c + r cos(phi) / R``,
-    ``y = y_c + r sin(phi)`` is projected and its polygon centroid taken (shoelace).
-    """
-    R = np.hypot(xyz[:, 0], xyz[:, 2])[:, None]
-    th = np.arctan2(xyz[:, 0], xyz[:, 2])[:, None]
-    phi = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
-    r = 0.5 * dot_diameter
-    T = th + (r / R) * np.cos(phi)
-    Y = xyz[:, 1:2] + r * np.sin(phi)
-    P = np.stack([R * np.sin(T), Y, R * np.cos(T)], axis=-1)
-    uv = cam.project(P.reshape(-1, 3)).reshape(xyz.shape[0], n, 2)
-    x, y = uv[..., 0], uv[..., 1]
-    x1, y1 = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
-    cross = x * y1 - x1 * y
-    area = 0.5 * cross.sum(axis=1)
-    cx = ((x + x1) * cross).sum(axis=1) / (6.0 * area)
-    cy = ((y + y1) * cross).sum(axis=1) / (6.0 * area)
-    return np.stack([cx, cy], axis=1) - cam.project(xyz)
 
 
 def calibration_problems(

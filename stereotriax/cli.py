@@ -1,4 +1,9 @@
-"""Command line: ``stereotriax demo`` and ``stereotriax run CONFIG.toml``."""
+"""Command line: ``stereotriax demo``, ``stereotriax run CONFIG.toml``, ``stereotriax export``.
+
+``-v``/``--verbose`` (log progress) is accepted before or after the sub-command:
+``stereotriax -v run test.toml`` and ``stereotriax run test.toml -v`` are the same.
+``python -m stereotriax`` is the same command.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +16,7 @@ from pathlib import Path
 from stereotriax._version import __version__
 from stereotriax.errors import StereotriaxError
 
-__all__ = ["main"]
+__all__ = ["build_parser", "main"]
 
 
 def _print_demo(summary: dict) -> None:
@@ -71,12 +76,15 @@ def _demo(args) -> int:
 
 
 def _run(args) -> int:
-    from stereotriax.config import run_config
+    from stereotriax.config import report_folder, run_config
 
     path = run_config(
         args.config, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet
     )
     print(f"wrote {path}")
+    report = report_folder(args.config)
+    if report is not None:
+        print(f"wrote the report figures in {report}")
     return 0
 
 
@@ -119,8 +127,23 @@ def _calibrate(args) -> int:
     return 0
 
 
-def main(argv=None) -> int:
-    """Entry point of the ``stereotriax`` command."""
+def _export(args) -> int:
+    from stereotriax.export import export_csv
+
+    for path in export_csv(args.results, args.out):
+        print(f"wrote {path}")
+    return 0
+
+
+def _verbose(parser) -> None:
+    # SUPPRESS: a sub-parser's default must not overwrite a -v given before the command
+    parser.add_argument(
+        "-v", "--verbose", action="store_true", default=argparse.SUPPRESS, help="log progress"
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``stereotriax`` argument parser (each sub-command also takes ``-v``)."""
     parser = argparse.ArgumentParser(
         prog="stereotriax",
         description="DIC-aided stereophotogrammetry of soil specimens in the triaxial cell.",
@@ -132,6 +155,7 @@ def main(argv=None) -> int:
     demo = sub.add_parser("demo", help="run the whole pipeline on a built-in synthetic test")
     demo.add_argument("--out", default="stereotriax-demo", help="output folder")
     demo.add_argument("--quick", action="store_true", help="fewer frames (for tests)")
+    _verbose(demo)
     demo.set_defaults(func=_demo)
 
     run = sub.add_parser("run", help="measure a test described by a TOML configuration")
@@ -140,6 +164,7 @@ def main(argv=None) -> int:
     where.add_argument("--workers", type=int, default=1, help="local processes (cameras)")
     where.add_argument("--scheduler", default=None, help="dask.distributed scheduler address")
     run.add_argument("--quiet", action="store_true", help="no progress bars")
+    _verbose(run)
     run.set_defaults(func=_run)
 
     sheet = sub.add_parser(
@@ -168,15 +193,30 @@ def main(argv=None) -> int:
     sheet.add_argument("--thickness", type=float, default=0.1, help="paper thickness, mm")
     sheet.add_argument("--margin", type=float, default=10.0, help="paper round the dots, mm")
     sheet.add_argument("--name", default=None, help="name printed on the sheet")
+    _verbose(sheet)
     sheet.set_defaults(func=_sheet)
 
     calib = sub.add_parser(
         "calibrate", help="calibrate cameras from sheet photos ([calibration] TOML)"
     )
     calib.add_argument("config", help="calibration configuration (TOML)")
+    _verbose(calib)
     calib.set_defaults(func=_calibrate)
 
-    args = parser.parse_args(argv)
+    export = sub.add_parser("export", help="write tidy CSV files of a results file")
+    export.add_argument("results", help="results file written by 'stereotriax run' (.nc)")
+    export.add_argument(
+        "--out", default=None, help="output folder (default: <results stem>_csv beside it)"
+    )
+    _verbose(export)
+    export.set_defaults(func=_export)
+
+    return parser
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``stereotriax`` command."""
+    args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(levelname)s %(name)s: %(message)s",

@@ -20,9 +20,9 @@
     nominal cell a user would type.
 
 It then measures the project through the very code paths of those commands
-(:func:`stereotriax.config.calibrate_config`, :func:`stereotriax.config.run_config`)
-and computes the stiffness from the results file and the log CSV with
-:mod:`stereotriax.triaxial`. No true camera, true cell or other truth enters the
+(:func:`stereotriax.config.calibrate_config`, :func:`stereotriax.config.run_config`,
+which goes to the stiffness with the test log) and reads the strain and stiffness
+from the results file. No true camera, true cell or other truth enters the
 measurement; the synthetic truth only scores the summary (calibration error of each
 camera centre, axial strain error, stiffness error, precision).
 """
@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from stereotriax import io, triaxial
+from stereotriax import io
 
 __all__ = ["DemoSettings", "make_project", "run_demo", "specimen_and_log_sections"]
 
@@ -60,9 +60,9 @@ NOMINAL_CELL = {"outer_radius": 133.0, "inner_radius": 115.0}
 #: What a user measures of the specimen with calipers (mm).
 NOMINAL_SPECIMEN = {"height": 150.0, "diameter": 75.0}
 
-#: Switch on once ``stereotriax run`` reads [specimen] and [log] (see
-#: :func:`specimen_and_log_sections`).
-WRITE_SPECIMEN_AND_LOG = False
+#: Whether test.toml holds [specimen] and [log] (:func:`specimen_and_log_sections`), so
+#: that ``stereotriax run`` goes to the stiffness by itself.
+WRITE_SPECIMEN_AND_LOG = True
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -158,14 +158,15 @@ photos = ["calibration/front_right"]
 def specimen_and_log_sections() -> str:
     """The ``[specimen]`` and ``[log]`` tables of the demo's ``test.toml``.
 
-    Written into ``test.toml`` when :data:`WRITE_SPECIMEN_AND_LOG` is on, i.e. once
-    ``stereotriax run`` reads them (the run goes to the stiffness by itself).
+    Written into ``test.toml`` when :data:`WRITE_SPECIMEN_AND_LOG` is on: with them
+    ``stereotriax run`` goes to the global strains and the stiffness by itself.
     """
     cols = "\n".join(f'{k} = "{v}"' for k, v in LOG_COLUMNS.items())
     return f"""
 [specimen]
 height = {NOMINAL_SPECIMEN["height"]:g}          # H0, mm (initial height)
 diameter = {NOMINAL_SPECIMEN["diameter"]:g}         # D0, mm (initial diameter)
+dot_diameter = 2.5             # mm, the membrane's printed dots
 
 [log]                          # the loading frame's test log
 path = "log.csv"
@@ -307,55 +308,35 @@ def make_project(out_dir, *, settings: DemoSettings | None = None):
 # --- measuring it as a user would ---------------------------------------------------
 
 
-def _image_axial_strain(m) -> np.ndarray:
-    eps = m.axial["eps_a"].sel(domain="whole")
-    if "face" in eps.dims:
-        eps = eps.mean("face")
-    return np.asarray(eps.values, dtype=float)
-
-
-def stiffness_from_files(results, log_csv, photos, *, H0: float, D0: float):
-    """Secant stiffness from a results file, the test log CSV and the photos' clock.
-
-    Parameters
-    ----------
-    results
-        ``stereotriax run``'s results file.
-    log_csv
-        The test log, with the demo's column names (:data:`LOG_COLUMNS`).
-    photos
-        The first camera's photo folder: its first EXIF time is the clock origin of
-        the results' ``time`` (s).
-    H0, D0
-        Specimen height and diameter, mm.
+def results_curve(results) -> tuple[xr.Dataset, object]:
+    """The image strain and stiffness that ``stereotriax run`` wrote, from its results file.
 
     Returns
     -------
     curve : xarray.Dataset
-        Over ``time``: ``eps_a`` (1, image regression axial strain over the whole
-        height), ``q`` (kPa, from the log), ``E_sec`` (MPa).
+        Over ``time``: ``eps_a`` (1, regression axial strain over ``H0``, face
+        averaged), ``q`` (kPa, from the test log), ``E_sec`` (MPa, local, whole
+        height); from :attr:`Measurement.stiffness`.
     measurement : Measurement
         The results file, opened.
     """
     from stereotriax.rig import Measurement
 
     m = Measurement.open(results)
-    eps_img = _image_axial_strain(m)
-    t_res = np.asarray(m.points["time"].values, dtype=float)
-    t0 = io.ImageSeries.from_folder(photos).times[0]
-    lg = triaxial.read_test_log(log_csv, columns=LOG_COLUMNS)
-    lg = lg.assign_coords(time=(lg["time"].values - t0) / np.timedelta64(1, "s"))
-    at = triaxial.align(lg, t_res)
-    q = np.asarray(triaxial.global_strains(at, H0=H0, D0=D0)["q"].values)
-    sec = triaxial.secant_modulus(q, eps_img, min_strain=1e-5)
-    return xr.Dataset(
+    if m.stiffness is None or "q" not in m.stiffness:
+        raise ValueError(
+            f"{str(results)!r} has no stiffness: the run needs [specimen] and [log] with an "
+            "axial load (see docs/measuring.md)"
+        )
+    st = m.stiffness
+    curve = xr.Dataset(
         {
-            "eps_a": ("time", eps_img, {"units": "1"}),
-            "q": ("time", q, {"units": "kPa"}),
-            "E_sec": ("time", sec["E_sec"].values, {"units": "MPa"}),
-        },
-        coords={"time": ("time", t_res, {"units": "s"})},
-    ), m
+            "eps_a": m.average["eps_a_regression"].sel(domain="whole").drop_vars("domain"),
+            "q": st["q"],
+            "E_sec": st["E_sec"].sel(source="local_whole").drop_vars("source"),
+        }
+    )
+    return curve, m
 
 
 def _cell_difference(rig_cell) -> list[str]:
@@ -409,13 +390,7 @@ def run_demo(out_dir="stereotriax-demo", *, settings: DemoSettings | None = None
     t_cal = _time.perf_counter() - t0
     t0 = _time.perf_counter()
     results = run_config(out / "test.toml", progress=False)
-    curve, m = stiffness_from_files(
-        results,
-        out / "log.csv",
-        out / "photos" / "front_left",
-        H0=NOMINAL_SPECIMEN["height"],
-        D0=NOMINAL_SPECIMEN["diameter"],
-    )
+    curve, m = results_curve(results)
     t_run = _time.perf_counter() - t0
 
     # --- the score: the synthetic truth against what was measured ---
@@ -430,13 +405,15 @@ def run_demo(out_dir="stereotriax-demo", *, settings: DemoSettings | None = None
         for n in cams
     }
     eps_img = curve["eps_a"].values
+    E_img = curve["E_sec"].values
     eps_true = truth.eps_a
     strain_err = eps_img - eps_true
     loaded = eps_true > 1e-4  # above 0.01 %: resolution is not the question there
     big = eps_true >= 2e-3
-    # same q for both: the stiffness error is the image strain's, E_img / E_true - 1
+    # the run's secant stiffness (q from the log, local strain) against the law's at
+    # the true strain
     with np.errstate(invalid="ignore", divide="ignore"):
-        err = 100.0 * (eps_true / eps_img - 1.0)
+        err = 100.0 * (E_img / truth.law.secant(eps_true) - 1.0)
     stiff = {
         "frames": int(eps_true.size),
         "max_strain_percent": float(100 * eps_true.max()),
@@ -449,7 +426,7 @@ def run_demo(out_dir="stereotriax-demo", *, settings: DemoSettings | None = None
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), layout="constrained")
     plot.strain_map(m.strains, "eps_a", ax=axes[0], radius=37.5)
-    ok = np.isfinite(curve["E_sec"].values) & (eps_img > 1e-5)
+    ok = np.isfinite(E_img) & (eps_img > 1e-5)
     e = np.logspace(-5, math.log10(s.monotonic_max), 60)
     plot.degradation_curve(
         eps_img[ok],

@@ -84,4 +84,5 @@ def test_demo_toml_files_are_valid(tmp_path):
     assert run["faces"][0]["cell"] == demo.NOMINAL_CELL
     extra = loads(demo.specimen_and_log_sections())
     assert extra["log"]["columns"]["time"] == "datetime"
-    assert extra["specimen"] == {"height": 150.0, "diameter": 75.0}
+    assert extra["specimen"] == {"height": 150.0, "diameter": 75.0, "dot_diameter": 2.5}
+    assert "[specimen]" in demo._test_toml(3)  # switched on: run goes to the stiffness
