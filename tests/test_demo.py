@@ -47,6 +47,17 @@ def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch):
     assert head == ["datetime", "load_kN", "cell_kPa", "pore_kPa", "ext_disp_mm", "dV_mm3"]
     assert len(list((tmp_path / "photos" / "front_left").glob("*.jpg"))) == st["frames"]
     assert io.exif_time(next((tmp_path / "photos" / "front_right").glob("*.jpg"))) is not None
+    # the measurement came from the project's files alone: the commands a user runs on
+    # the folder reproduce it exactly
+    from stereotriax.cli import main
+    from stereotriax.rig import Measurement
+
+    demo_E = Measurement.open(tmp_path / "results.nc").stiffness["E_sec"].values
+    (tmp_path / "results.nc").rename(tmp_path / "demo_results.nc")
+    assert main(["calibrate", str(tmp_path / "calibrate.toml")]) == 0
+    assert main(["run", str(tmp_path / "test.toml"), "--quiet"]) == 0
+    again = Measurement.open(tmp_path / "results.nc").stiffness["E_sec"].values
+    np.testing.assert_array_equal(again, demo_E)
     # the commented examples are this project's configuration files
     for name, load in (("calibrate.toml", load_calibration_config), ("test.toml", load_config)):
         shutil.copy(ROOT / "examples" / name, tmp_path / f"example_{name}")
