@@ -79,7 +79,11 @@ def _run(args) -> int:
     from stereotriax.config import report_folder, run_config
 
     path = run_config(
-        args.config, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet
+        args.config,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        progress=not args.quiet,
+        restart=args.restart,
     )
     print(f"wrote {path}")
     report = report_folder(args.config)
@@ -164,6 +168,11 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--workers", type=int, default=1, help="local processes (cameras)")
     where.add_argument("--scheduler", default=None, help="dask.distributed scheduler address")
     run.add_argument("--quiet", action="store_true", help="no progress bars")
+    run.add_argument(
+        "--restart",
+        action="store_true",
+        help="clear the checkpoint folder and measure afresh (instead of resuming)",
+    )
     _verbose(run)
     run.set_defaults(func=_run)
 

@@ -4,12 +4,18 @@ Finished work must be kept, no partial file may be left where a result is expect
 and the run resumed from its checkpoint folder must give the identical result.
 
 The series is tiny (4 frames, 2 cameras, chunks of 2 frames: two checkpoint chunks
-per camera) so that the whole file stays well under a minute.
+per camera; 10 frames re-encoded from those 4 for the series with bad photos and the
+run killed at a random frame) so that the whole file stays around a minute.
+
+Also here: a checkpoint folder of another run (other photos, arrays or settings) is
+refused, naming what changed, and ``restart`` measures afresh; bad photos in the
+middle of a series are flagged per frame and camera and the rest is measured.
 """
 
 import errno
 import importlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -19,10 +25,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import xarray as xr
+from numpy.testing import assert_allclose
 
 from stereotriax import io
-from stereotriax.errors import ImageReadError
-from stereotriax.rig import Measurement
+from stereotriax.errors import CheckpointError, ResultsReadError, SeriesError
+from stereotriax.rig import Face, Measurement, Test
+from stereotriax.targets import TargetGrid
+from stereotriax.tracking import HybridTracker
+from stereotriax.vocabulary import STATUS
 
 synthetic = pytest.importorskip("stereotriax.synthetic")
 
@@ -91,7 +101,11 @@ cell = {{ outer_radius = {rig.cell.outer_radius}, inner_radius = {rig.cell.inner
     from stereotriax.config import run_config
 
     reference = Measurement.open(run_config(plain, progress=False))  # uninterrupted
-    return {"root": root, "resumable": resumable, "reference": reference}
+    photos = {c: io.list_images(root / "photos" / c) for c in rig.cameras}
+    return {
+        "root": root, "resumable": resumable, "reference": reference, "rig": rig,
+        "photos": photos, "eps": eps, "grid": specimen.grid,
+    }  # fmt: skip
 
 
 def _fresh(lab, name):
@@ -218,7 +232,7 @@ def test_corrupt_checkpoint_chunk_is_named(lab):
     run_config(cfg, progress=False)
     chunk = sorted(ckpt.glob("*.chunk*.nc"))[0]
     chunk.write_bytes(chunk.read_bytes()[:100])  # damaged on disk after the run
-    with pytest.raises(ImageReadError, match=rf"{chunk.name}.* corrupt .*delete it"):
+    with pytest.raises(ResultsReadError, match=rf"{chunk.name}.* corrupt .*delete it"):
         run_config(cfg, progress=False)
 
 
@@ -238,3 +252,315 @@ def test_disk_full_while_writing_zarr(tmp_path, monkeypatch):
     monkeypatch.undo()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.zarr"]
     xr.testing.assert_identical(io.open_results(path), ds)
+
+
+# --- checkpoint identity --------------------------------------------------------------
+
+
+def _test(lab, **changes):
+    rig = lab["rig"]
+    opts = {
+        "grid": TargetGrid(layout=lab["grid"], row_colour="red", column_colour="green"),
+        "tracker": HybridTracker(progress=False),
+        "chunk": 2,
+    }
+    opts.update({k: v for k, v in changes.items() if k in ("grid", "tracker", "chunk", "split")})
+    cameras = changes.get("cameras", dict(rig.cameras))
+    face = Face(name="front", cameras=cameras, cell=changes.get("cell", rig.cell))
+    return Test([face], **opts)
+
+
+def _last_strain(m: Measurement) -> float:
+    return float(m.axial["eps_a"].sel(domain="whole").isel(face=0, time=-1))
+
+
+def test_stale_checkpoint_of_other_arrays_is_refused(lab, tmp_path):
+    """The issue's scenario: series B shares A's first frames; the folder is A's."""
+    photos = lab["photos"]
+    grey = {c: [io.read_image(p) for p in ps] for c, ps in photos.items()}
+    first = {c: io.read_image(ps[0], grey=False) for c, ps in photos.items()}
+    a = {c: np.stack([g[0], g[1], g[2]]) for c, g in grey.items()}  # ends at 0.1 %
+    b = {c: np.stack([g[0], g[1], g[3]]) for c, g in grey.items()}  # ends at 0.2 %
+    ckpt = tmp_path / "ckpt"
+    m_a = _test(lab).measure(a, first=first, checkpoint=ckpt)
+    assert abs(_last_strain(m_a) - lab["eps"][2]) < 1e-4
+    with pytest.raises(CheckpointError, match=r"frame\(s\) of camera 'front_left', first frame 2"):
+        _test(lab).measure(b, first=first, checkpoint=ckpt)
+    fresh = _test(lab).measure(b, first=first, checkpoint=ckpt, restart=True)
+    assert abs(_last_strain(fresh) - lab["eps"][3]) < 1e-4  # B's strain, not A's
+    xr.testing.assert_identical(fresh.points, _test(lab).measure(b, first=first).points)
+
+
+def test_stale_checkpoint_of_a_replaced_photo_is_refused(lab, tmp_path):
+    import shutil
+
+    folders = {}
+    for c, ps in lab["photos"].items():
+        folders[c] = tmp_path / c
+        folders[c].mkdir()
+        for i in range(3):  # series A: frames 0, 1, 2
+            shutil.copy2(ps[i], folders[c] / f"img{i}.jpg")
+    images = {c: io.list_images(f) for c, f in folders.items()}
+    ckpt = tmp_path / "ckpt"
+    m_a = _test(lab).measure(images, checkpoint=ckpt)
+    # the user replaces the last photo by another of the same name (series B), keeping
+    # the old modification time as a copy tool may
+    victim = images["front_right"][2]
+    stamp = victim.stat()
+    shutil.copyfile(lab["photos"]["front_right"][3], victim)
+    os.utime(victim, ns=(stamp.st_atime_ns, stamp.st_mtime_ns))
+    with pytest.raises(
+        CheckpointError,
+        match=r"1 frame\(s\) of camera 'front_right', first frame 2 \(img2\.jpg\).*restart=True",
+    ):
+        _test(lab).measure(images, checkpoint=ckpt)
+    for c in ("front_left",):
+        shutil.copyfile(lab["photos"][c][3], images[c][2])
+    fresh = _test(lab).measure(images, checkpoint=ckpt, restart=True)
+    assert abs(_last_strain(m_a) - lab["eps"][2]) < 1e-4
+    assert abs(_last_strain(fresh) - lab["eps"][3]) < 1e-4
+    xr.testing.assert_identical(fresh.points, _test(lab).measure(images).points)
+    # a matching resume loads every chunk and gives the identical result
+    again = _test(lab).measure(images, checkpoint=ckpt)
+    xr.testing.assert_identical(again.points, fresh.points)
+
+
+def test_each_changed_setting_is_named(lab, tmp_path, monkeypatch):
+    import dataclasses
+
+    import stereotriax.rig as rigmod
+
+    photos = {c: ps[:2] for c, ps in lab["photos"].items()}
+    ckpt = tmp_path / "ckpt"
+    _test(lab).measure(photos, checkpoint=ckpt)
+    rig = lab["rig"]
+    cams = dict(rig.cameras)
+    cams["front_left"] = dataclasses.replace(cams["front_left"], fx=cams["front_left"].fx + 1)
+    changes = {
+        "the chunk setting": ({"chunk": 3}, {}),
+        "the split setting": ({"split": "time"}, {}),
+        "the tracker settings": ({"tracker": HybridTracker(progress=False, search=5)}, {}),
+        "the grid settings": (
+            {"grid": TargetGrid(layout=lab["grid"], row_colour="red", column_colour="blue")},
+            {},
+        ),
+        "the frame times": ({}, {"times": [0.0, 5.0]}),
+        "`first` of camera 'front_left'": (
+            {},
+            {"first": {"front_left": io.read_image(photos["front_left"][0], grey=False)}},
+        ),
+        "the calibration of camera 'front_left'": ({"cameras": cams}, {}),
+        "the cell of face 'front'": (
+            {"cell": dataclasses.replace(rig.cell, n_water=1.34)},
+            {},
+        ),
+        "the number of frames": ({}, {"images": {c: ps[:1] for c, ps in photos.items()}}),
+    }
+    for name, (test_opts, call) in changes.items():
+        images = call.pop("images", photos)
+        with pytest.raises(CheckpointError, match=re.escape(name)):
+            _test(lab, **test_opts).measure(images, checkpoint=ckpt, **call)
+    monkeypatch.setattr(rigmod, "__version__", "9.9")
+    with pytest.raises(CheckpointError, match="the stereotriax version"):
+        _test(lab).measure(photos, checkpoint=ckpt)
+    monkeypatch.undo()
+    _test(lab).measure(photos, checkpoint=ckpt)  # nothing changed: resumes
+
+
+def test_cli_restart_clears_a_stale_checkpoint(lab, capsys):
+    from stereotriax.cli import main
+
+    cfg, out, ckpt = _fresh(lab, "restart")
+    assert main(["run", str(cfg), "--quiet"]) == 0
+    cfg.write_text(cfg.read_text().replace("chunk = 2", "chunk = 3"))
+    capsys.readouterr()
+    assert main(["run", str(cfg), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "the chunk setting (2 -> 3)" in err and "--restart" in err
+    assert main(["run", str(cfg), "--quiet", "--restart"]) == 0
+    assert sorted(p.name for p in ckpt.glob("front_left.chunk*.nc")) == [
+        "front_left.chunk00000.nc",
+        "front_left.chunk00001.nc",
+    ]  # chunks of 3 frames now
+    _assert_same(Measurement.open(out), lab["reference"])
+
+
+# --- bad photos in the middle of a series -----------------------------------------------
+
+STATES = [0, 1, 1, 2, 2, 2, 3, 3, 3, 3]  # which rendered frame each of the 10 frames shows
+START = np.datetime64("2026-03-01T10:00:00", "ms")
+
+
+def _write_series(lab, folder: Path) -> dict:
+    """Ten frames per camera from the four rendered ones, with EXIF time and camera."""
+    out = {}
+    for c, ps in lab["photos"].items():
+        (folder / c).mkdir(parents=True)
+        colour = [io.read_image(p, grey=False) for p in ps]
+        out[c] = [
+            io.write_jpeg(folder / c / f"{c}_{i:03d}.jpg", colour[k], time=_t(i), camera=c)
+            for i, k in enumerate(STATES)
+        ]
+    return out
+
+
+def _t(i):
+    return START + np.timedelta64(10 * i, "s")
+
+
+@pytest.fixture(scope="module")
+def long_series(lab, tmp_path_factory):
+    """The clean ten-frame series and its uninterrupted measurement."""
+    folder = tmp_path_factory.mktemp("long")
+    paths = _write_series(lab, folder / "clean")
+    clean = _test(lab, chunk=3).measure(paths, times=10.0 * np.arange(len(STATES)))
+    return {"folder": folder, "paths": paths, "clean": clean}
+
+
+def _flags(m: Measurement, cam: str) -> list[str]:
+    return [STATUS["frame"].meanings[f] for f in m.tracks[cam]["frame_status"].values]
+
+
+def test_bad_photos_mid_series_are_flagged_and_the_rest_measured(lab, long_series, tmp_path):
+    left, right = "front_left", "front_right"
+    paths = _write_series(lab, tmp_path / "bad")
+    grey = io.read_image(paths[left][0], grey=False)
+    data = paths[left][3].read_bytes()
+    paths[left][3].write_bytes(data[: len(data) // 2])  # truncated JPEG
+    small = io.read_image(paths[right][4], grey=False)[:-8]
+    io.write_jpeg(paths[right][4], small, time=_t(4), camera=right)  # another size
+    io.write_jpeg(paths[left][5], io.read_image(paths[right][5], grey=False), time=_t(5),
+                  camera=right)  # fmt: skip  # a photo from the other camera
+    paths[right][6].write_text("not a photo")  # an unreadable file
+    io.write_jpeg(paths[left][7], np.full_like(grey, 255), time=_t(7), camera=left)  # flash
+    io.write_jpeg(paths[right][7], (io.read_image(paths[right][7], grey=False) * 0.05)
+                  .astype(np.uint8), time=_t(7), camera=right)  # fmt: skip  # dark
+    paths[right][8].unlink()  # missing from this camera only
+    series = {c: io.ImageSeries.from_folder(tmp_path / "bad" / c, camera=c) for c in paths}
+    with pytest.raises(ValueError, match="different numbers of frames"):
+        _test(lab, chunk=3).measure(series)  # unaligned, frame 9 would meet frame 8
+    aligned, times = io.align_series(series)
+    assert aligned[right].paths[8] is None and len(aligned[right]) == len(STATES)
+    seconds = (times - times[0]) / np.timedelta64(1, "s")
+    assert_allclose(seconds, 10.0 * np.arange(len(STATES)), rtol=0, atol=1e-6)
+    ckpt = tmp_path / "ckpt"
+    m = _test(lab, chunk=3).measure(aligned, times=seconds, checkpoint=ckpt)
+    ok = "ok"
+    assert _flags(m, left) == [ok, ok, ok, "unreadable", ok, "wrong_camera", ok, "flash", ok, ok]
+    assert _flags(m, right) == [ok, ok, ok, ok, "wrong_size", ok, "unreadable", "dark",
+                                "missing", ok]  # fmt: skip
+    for cam in (left, right):
+        tr = m.tracks[cam]
+        flagged = tr["frame_status"].values != 0
+        assert np.isnan(tr["u"].values[flagged]).all()
+        assert (tr["status"].values[flagged] == STATUS["tracking"].lost).all()
+    # the rest of the series is measured, as in the clean run
+    clean = long_series["clean"].points
+    both = [0, 1, 2, 9]
+    for a in "xyz":
+        assert_allclose(m.points[a].values[both], clean[a].values[both], rtol=0, atol=5e-3)
+    assert np.isnan(m.points["x"].values[3:9]).all()  # one view left: no 3D point
+    assert (m.points["status"].values[3:9] == STATUS["triangulation"].too_few_views).all()
+    eps = m.axial["eps_a"].sel(domain="whole").isel(face=0).values
+    assert abs(eps[-1] - lab["eps"][3]) < 1e-4
+    assert len(list(ckpt.glob("*.chunk*.nc"))) == 2 * 4  # every chunk was finished
+    # split by time: the same flags, a chunk starting on a bad photo seeds from the next
+    by_time = _test(lab, chunk=3, split="time").measure(aligned, times=seconds)
+    for cam in (left, right):
+        assert _flags(by_time, cam) == _flags(m, cam)
+    assert_allclose(by_time.points["y"].values[both], clean["y"].values[both], rtol=0, atol=5e-3)
+
+
+def test_duplicated_or_out_of_order_exif_times_stop_before_tracking(lab, long_series, tmp_path):
+    import shutil
+
+    for case in ("duplicated", "out of order"):
+        folder = tmp_path / case.replace(" ", "_")
+        shutil.copytree(long_series["folder"] / "clean", folder)
+        victim = folder / "front_left" / "front_left_004.jpg"
+        if case == "duplicated":
+            shutil.copyfile(folder / "front_left" / "front_left_003.jpg", victim)
+        else:
+            img = io.read_image(victim, grey=False)
+            io.write_jpeg(victim, img, time=_t(1) + np.timedelta64(500, "ms"), camera="x")
+        images = {c: io.list_images(folder / c) for c in lab["photos"]}
+        ckpt = folder / "ckpt"
+        what = rf"camera 'front_left' are not increasing \({case}\)"
+        order = r"front_left_003\.jpg .* then front_left_004\.jpg"
+        with pytest.raises(SeriesError, match=rf"{what}.*{order}"):
+            _test(lab, chunk=3).measure(images, checkpoint=ckpt)
+        assert not list(ckpt.glob("*.chunk*"))  # refused before any tracking
+
+
+def test_a_bad_first_photo_stops_before_tracking(lab, long_series, tmp_path):
+    paths = _write_series(lab, tmp_path / "s")
+    paths["front_right"][0].write_bytes(b"")
+    with pytest.raises(SeriesError, match=r"camera 'front_right': frame 0, the reference"):
+        _test(lab, chunk=3).measure(paths)
+
+
+RANDOM_KILL = """
+import sys, time
+from pathlib import Path
+import stereotriax.tracking as tracking
+marker, at = sys.argv[1], int(sys.argv[2])
+if at >= 0:
+    real = tracking._Run.step
+    count = {"n": 0}
+    def step(self, img, t):
+        count["n"] += 1
+        if count["n"] == at:
+            Path(marker).write_text(str(t))
+            time.sleep(60)
+        return real(self, img, t)
+    tracking._Run.step = step
+from stereotriax.cli import main
+sys.exit(main(sys.argv[3:]))
+"""
+
+
+def test_killed_at_a_random_frame_resumes_to_the_identical_result(lab, long_series, tmp_path):
+    from stereotriax.config import run_config
+
+    folder = long_series["folder"] / "clean"
+    text = lab["resumable"].read_text().replace('"photos/', f'"{folder}/')
+    text = text.replace("chunk = 2", "chunk = 3").replace('"ckpt"', f'"{tmp_path / "ckpt"}"')
+    text = text.replace('"out/results.nc"', f'"{tmp_path / "out.nc"}"')
+    text = text.replace('"cameras.json"', f'"{lab["root"] / "cameras.json"}"')
+    cfg = tmp_path / "run.toml"
+    cfg.write_text(text)
+    plain = tmp_path / "plain.toml"
+    plain.write_text(text.replace(f'checkpoint = "{tmp_path / "ckpt"}"\n', "").replace(
+        "out.nc", "plain.nc"))  # fmt: skip
+    reference = Measurement.open(run_config(plain, progress=False))
+    n_steps = 2 * (len(STATES) - 1)  # frames tracked after frame 0, both cameras
+    at = int(np.random.default_rng().integers(2, n_steps))  # any frame but the first
+    marker = tmp_path / "paused"
+    with open(tmp_path / "log", "wb") as fh:
+        proc = subprocess.Popen(
+            [sys.executable, "-c", RANDOM_KILL, str(marker), str(at), "run", str(cfg), "--quiet"],
+            cwd=tmp_path, stdout=fh, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+        try:
+            deadline = time.monotonic() + 120.0
+            while not marker.exists():
+                assert proc.poll() is None, (tmp_path / "log").read_text()
+                assert time.monotonic() < deadline, "the run never reached the frame"
+                time.sleep(0.02)
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert proc.returncode == -signal.SIGKILL, at
+    assert not (tmp_path / "out.nc").exists()
+    again = subprocess.run(
+        [sys.executable, "-c", RANDOM_KILL, "-", "-1", "run", str(cfg), "--quiet"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert again.returncode == 0, again.stderr
+    result = Measurement.open(tmp_path / "out.nc")
+    _assert_same(result, reference)
+    for cam, tr in reference.tracks.items():
+        xr.testing.assert_identical(result.tracks[cam], tr)
