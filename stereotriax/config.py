@@ -786,7 +786,40 @@ def _positive_number(table: dict, key: str, where: str, default: float) -> float
 
 
 def load_calibration_config(path) -> CalibrationConfig:
-    """Read and check a calibration configuration; every error names the key at fault."""
+    """Read and check a calibration configuration; every error names the key at fault.
+
+    The ``[calibration]`` table (``stereotriax calibrate CONFIG.toml``; paths relative
+    to the file; every table refuses unknown keys, naming the valid ones):
+
+    ``output``
+        The cameras file to write (default ``"cameras.json"``).
+    ``report``
+        The report folder (default ``"calibration-report"``).
+    ``cell_outer_radius``
+        Required, mm: a camera whose centre is not farther from the cell axis is refused.
+    ``rms_threshold``
+        Pixel (default 0.5): a camera whose reprojection RMS is above it is refused.
+    ``distortion``
+        ``"none"`` (default), ``"k1"``, ``"k1k2"`` or ``"brown"``: fitted with the pose.
+    ``min_points``
+        Fewest numbered dots per camera (default 30).
+    ``perspective_correction``
+        Correct each dot's image centroid for perspective (default true; needs the dot
+        diameter, from the sheet's parameters or its CSV header).
+    ``[calibration.sheet]``
+        ``csv = "sheet.csv"`` (from ``stereotriax sheet``), or the
+        :class:`~stereotriax.sheet.CalibrationSheet` parameters.
+    ``[calibration.grid]``
+        Optional :class:`~stereotriax.targets.TargetGrid` options.
+    ``[[calibration.cameras]]``
+        ``name``, ``photos`` (files, folders or glob patterns), optional
+        ``distortion``, and optional ``[calibration.cameras.intrinsics]``: ``images``,
+        ``pattern`` (``"chessboard"``, ``"circles"``, ``"asymmetric_circles"``),
+        ``columns``, ``rows`` (inner corners), ``spacing`` (mm), ``flags``
+        (:func:`stereotriax.calibrate.calibrate_planar_views`).
+
+    See docs/measuring.md for the workflow and examples/calibrate.toml for a file.
+    """
     import dataclasses
 
     from stereotriax.sheet import CalibrationSheet, read_sheet_csv, sheet_csv_parameters
