@@ -25,20 +25,44 @@ def _print_demo(summary: dict) -> None:
         f"stereotriax {__version__} demo: front face, stereo pair {summary['cameras']}, "
         f"through the water-filled cell, scale {summary['scale']}"
     )
-    print(f"  targets triangulated: {summary['targets_tracked']}")
+    print(f"  project written to {summary['out_dir']}/ (sheet, photos, log.csv, TOML files)")
+    print("  stereotriax calibrate calibrate.toml: camera centre error vs truth")
+    for name, c in summary["calibration"].items():
+        print(
+            f"    {name}: {c['centre_error_mm']:.3f} mm (reprojection RMS {c['rms_px']:.3f} px, "
+            f"{c['n_points']} targets)"
+        )
+    cell = summary["cell"]
+    if cell["rendered_differs"]:
+        print("  the rendered cell differs from the nominal one in test.toml:")
+        for d in cell["rendered_differs"]:
+            print(f"    {d}")
+    else:
+        print(f"  the rendered cell is the nominal one in test.toml ({cell['nominal']})")
+    print(f"  stereotriax run test.toml: {summary['targets_tracked']} targets triangulated")
+    print(
+        "  axial strain error vs truth, largest over all frames: "
+        f"{summary['axial_strain_max_abs_error']:.2e}"
+    )
     print("  precision, relative displacement of stationary targets (1 sd per frame):")
     print(f"    x {p['x'] * 1e3:.2f} um   y {p['y'] * 1e3:.2f} um   z {p['z'] * 1e3:.2f} um")
-    for name, st in summary["stiffness"].items():
-        print(
-            f"  {name}: {st['frames']} frames to {st['max_strain_percent']:.3f} % axial strain;"
-            f" stiffness error vs truth (above 0.01 %): median "
-            f"{st['median_abs_stiffness_error_percent']:.2f} %, max "
-            f"{st['max_abs_stiffness_error_percent']:.2f} %"
-        )
+    st = summary["stiffness"]
+    big = st["max_abs_error_percent_from_0.2%"]
+    print(
+        f"  stiffness (secant, image strain, q from the log): {st['frames']} frames to "
+        f"{st['max_strain_percent']:.2f} % axial strain; error vs truth: max "
+        + (f"{big:.3f} %" if big is not None else "n/a")
+        + " from 0.2 % strain, median "
+        f"{st['median_abs_error_percent_above_0.01%']:.3f} % / max "
+        f"{st['max_abs_error_percent_above_0.01%']:.3f} % above 0.01 %"
+    )
     sec = summary["seconds"]
-    print(f"  time: render {sec['render']} s, measure {sec['measure']} s, total {sec['total']} s")
+    print(
+        f"  time: project {sec['project']} s, calibrate {sec['calibrate']} s, "
+        f"run {sec['run']} s, total {sec['total']} s"
+    )
     out = summary["out_dir"]
-    print(f"  wrote {out}/results.nc, {out}/demo.png, {out}/summary.json and the images")
+    print(f"  wrote {out}/results.nc, {out}/demo.png, {out}/summary.json")
 
 
 def _demo(args) -> int:
@@ -65,6 +89,45 @@ def _run(args) -> int:
     report = report_folder(args.config)
     if report is not None:
         print(f"wrote the report figures in {report}")
+    return 0
+
+
+def _sheet(args) -> int:
+    import math
+
+    from stereotriax.sheet import CalibrationSheet
+
+    try:
+        sheet = CalibrationSheet(
+            outer_radius=args.outer_radius, pitch=args.pitch, dot_diameter=args.dot_diameter,
+            n_rows=args.rows, n_columns=args.columns, reference_row=args.reference_row,
+            reference_column=args.reference_column, reference_height=args.reference_height,
+            reference_angle=math.radians(args.reference_angle), thickness=args.thickness,
+            margin=args.margin, name=args.name,
+        )  # fmt: skip
+    except ValueError as exc:
+        print(f"stereotriax sheet: error: {exc}", file=sys.stderr)
+        return 2
+    files = sheet.write(args.out, stem=args.stem)
+    w, h = sheet.size_mm
+    print(f"{sheet.name}: {sheet.n_dots} dots, page {w:g} x {h:g} mm (print at 100 %)")
+    for path in files.values():
+        print(f"  wrote {path}")
+    return 0
+
+
+def _calibrate(args) -> int:
+    from stereotriax.config import calibrate_config
+
+    out = calibrate_config(args.config)
+    for name, r in out["results"].items():
+        c = r.centre
+        print(
+            f"{name}: RMS {r.rms_px:.3f} px over {r.n_points} targets; centre "
+            f"({c[0]:.1f}, {c[1]:.1f}, {c[2]:.1f}) mm, {r.distance_from_axis:.1f} mm from the "
+            "cell axis"
+        )
+    print(f"wrote {out['cameras']} and the report {out['report']}")
     return 0
 
 
@@ -112,6 +175,42 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _verbose(run)
     run.set_defaults(func=_run)
+
+    sheet = sub.add_parser(
+        "sheet", help="write a printable calibration sheet (PDF, SVG) and its dots (CSV)"
+    )
+    sheet.add_argument("--out", default="sheet", help="output folder")
+    sheet.add_argument("--stem", default="sheet", help="file name stem")
+    sheet.add_argument("--outer-radius", type=float, default=133.0, help="cell outer radius, mm")
+    sheet.add_argument("--pitch", type=float, default=10.0, help="dot pitch, mm")
+    sheet.add_argument("--dot-diameter", type=float, default=4.0, help="dot diameter, mm")
+    sheet.add_argument("--rows", type=int, default=15, help="rows of dots")
+    sheet.add_argument("--columns", type=int, default=27, help="columns of dots")
+    sheet.add_argument("--reference-row", type=int, default=None, help="red row, from bottom")
+    sheet.add_argument(
+        "--reference-column", type=int, default=None, help="green column, from the left"
+    )
+    sheet.add_argument(
+        "--reference-height", type=float, default=75.0, help="world y of the red row, mm"
+    )
+    sheet.add_argument(
+        "--reference-angle",
+        type=float,
+        default=180.0,
+        help="world theta of the green column, degrees (180: front face)",
+    )
+    sheet.add_argument("--thickness", type=float, default=0.1, help="paper thickness, mm")
+    sheet.add_argument("--margin", type=float, default=10.0, help="paper round the dots, mm")
+    sheet.add_argument("--name", default=None, help="name printed on the sheet")
+    _verbose(sheet)
+    sheet.set_defaults(func=_sheet)
+
+    calib = sub.add_parser(
+        "calibrate", help="calibrate cameras from sheet photos ([calibration] TOML)"
+    )
+    calib.add_argument("config", help="calibration configuration (TOML)")
+    _verbose(calib)
+    calib.set_defaults(func=_calibrate)
 
     export = sub.add_parser("export", help="write tidy CSV files of a results file")
     export.add_argument("results", help="results file written by 'stereotriax run' (.nc)")

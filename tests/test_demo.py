@@ -1,0 +1,99 @@
+"""The demo is the tutorial: sheet photos and test photos to stiffness, as a user would.
+
+Ground truth: the synthetic laboratory (true cameras, true strain, the stiffness law)
+scores what ``stereotriax calibrate`` and ``stereotriax run`` measured from the
+project folder's files alone.
+"""
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stereotriax import io
+from stereotriax.config import check_keys, load_calibration_config, load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.slow
+def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch):
+    from stereotriax.demo import DemoSettings, run_demo
+
+    summary = run_demo(tmp_path, settings=DemoSettings.quick())
+    json.dumps(summary)  # plain data
+    # the cameras the library calibrated itself from the rendered sheet photos:
+    # distance of each calibrated camera centre from the true one, mm
+    for name, c in summary["calibration"].items():
+        assert c["centre_error_mm"] < 0.02, (name, c)  # the issue's bar: 0.2 mm
+    # image regression axial strain (whole height) against the true strain, every frame
+    # (measured 9.7e-6 at most; with icgn's cubic interpolant instead of the quintic the
+    # demo's test.toml asks for, the sub-pixel bias alone gives 1.5e-5, true cameras or not)
+    assert summary["axial_strain_max_abs_error"] < 1e-5, summary
+    # secant stiffness (same q): within 0.5 % at 0.2 % axial strain and above
+    st = summary["stiffness"]
+    assert st["max_strain_percent"] >= 0.2
+    assert st["max_abs_error_percent_from_0.2%"] < 0.5, st
+    assert max(summary["precision_relative_mm"].values()) < 0.005
+    assert summary["cell"]["rendered_differs"] == []
+    # the project a user would have
+    for f in summary["files"]:
+        assert (tmp_path / f).exists(), f
+    assert "front_left" in io.load_calibration_info(tmp_path / "cameras.json")
+    head = (tmp_path / "log.csv").read_text().splitlines()[0].split(",")
+    assert head == ["datetime", "load_kN", "cell_kPa", "pore_kPa", "ext_disp_mm", "dV_mm3"]
+    assert len(list((tmp_path / "photos" / "front_left").glob("*.jpg"))) == st["frames"]
+    assert io.exif_time(next((tmp_path / "photos" / "front_right").glob("*.jpg"))) is not None
+    # the measurement came from the project's files alone: the commands a user runs on
+    # the folder reproduce it exactly
+    from stereotriax.cli import main
+    from stereotriax.rig import Measurement
+
+    demo_E = Measurement.open(tmp_path / "results.nc").stiffness["E_sec"].values
+    (tmp_path / "results.nc").rename(tmp_path / "demo_results.nc")
+    assert main(["calibrate", str(tmp_path / "calibrate.toml")]) == 0
+    assert main(["run", str(tmp_path / "test.toml"), "--quiet"]) == 0
+    again = Measurement.open(tmp_path / "results.nc").stiffness["E_sec"].values
+    np.testing.assert_array_equal(again, demo_E)
+    # the commented examples are this project's configuration files
+    for name, load in (("calibrate.toml", load_calibration_config), ("test.toml", load_config)):
+        shutil.copy(ROOT / "examples" / name, tmp_path / f"example_{name}")
+        load(tmp_path / f"example_{name}")
+    # the docs' Jupyter cell runs on the project and gives the law's secant stiffness
+    text = (ROOT / "docs" / "measuring.md").read_text()
+    block = re.findall(r"```python\n(.*?)```", text, flags=re.S)[0]
+    monkeypatch.chdir(tmp_path)
+    ns = {}
+    exec(compile(block, "measuring.md", "exec"), ns)
+    from stereotriax.synthetic import ModifiedHyperbola
+
+    eps, E = ns["eps_a"].values, ns["E"].values
+    big = eps > 2e-3 - 1e-4
+    true = ModifiedHyperbola.kasaoka().secant(eps[big])  # at the measured strain
+    assert big.any() and np.all(np.abs(E[big] / true - 1) < 0.01), (E[big], true)
+
+
+def test_demo_toml_files_are_valid(tmp_path):
+    """The demo's TOML text is what the loaders accept (checked without rendering)."""
+    from stereotriax import demo
+    from stereotriax.config import _CAL_CAMERA_KEYS, _CAL_KEYS
+    from stereotriax.sheet import CalibrationSheet
+
+    def loads(text):
+        (tmp_path / "x.toml").write_text(text)
+        return io.read_config(tmp_path / "x.toml")
+
+    cal = loads(demo._calibrate_toml(CalibrationSheet()))
+    check_keys(cal["calibration"], _CAL_KEYS, "[calibration]")
+    for c in cal["calibration"]["cameras"]:
+        check_keys(c, _CAL_CAMERA_KEYS, "camera")
+    run = loads(demo._test_toml(3))
+    assert run["test"]["stationary"] == [0, 3]
+    assert run["faces"][0]["cell"] == demo.NOMINAL_CELL
+    extra = loads(demo.specimen_and_log_sections())
+    assert extra["log"]["columns"]["time"] == "datetime"
+    assert extra["specimen"] == {"height": 150.0, "diameter": 75.0, "dot_diameter": 2.5}
+    assert "[specimen]" in demo._test_toml(3)  # switched on: run goes to the stiffness
