@@ -472,7 +472,7 @@ def test_compiled_and_numpy_paths_track_the_same(grid, rng, monkeypatch, ptv):
     ]
     start = start_ds(pos, rows, cols)
     compiled = HybridTracker(progress=False, ptv=ptv).track(frames, start)
-    monkeypatch.setattr(sp, "_numba", None)
+    monkeypatch.setattr(sp._kernels, "_numba", None)
     assert not sp._use_numba("auto")
     fallback = HybridTracker(progress=False, ptv=ptv).track(frames, start)
     assert (compiled.status.values == T.tracked).all()
