@@ -60,6 +60,7 @@ from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
 from stereotriax import subpixel as sp
+from stereotriax._neighbours import mistracks, neighbour_affine
 from stereotriax._validation import check_choice
 from stereotriax.errors import ImageReadError, TrackingError
 from stereotriax.vocabulary import STATUS, annotate
@@ -136,73 +137,10 @@ class _Frames:
         return arr
 
 
-# --- neighbour consistency --------------------------------------------------------------
-
-
-def _neighbour_prediction(pos, disp, good, nbr):
-    """Local affine fit of the neighbours' displacements, evaluated at each target.
-
-    ``pos (n, 2), disp (n, 2), good (n,), nbr (n, k) -> prediction (n, 2), valid (n,)``.
-    Weighted least squares of ``d = a + B (x_j - x_i)`` over the good neighbours, with
-    a tiny ridge on ``B`` so that collinear neighbours (a single row of dots) still
-    give the intercept.
-    """
-    coef, valid = _neighbour_affine(pos, disp, good, nbr)
-    pred = coef[:, 0, :]
-    pred[~valid] = np.nan
-    return pred, valid
-
-
-def _neighbour_affine(pos, disp, good, nbr):
-    """Coefficients ``(n, 3, 2)`` of ``d = a + B (x_j - x_i)`` (rows a, B) and valid."""
-    dx = pos[nbr] - pos[:, None, :]  # (n, k, 2)
-    w = good[nbr].astype(np.float64)
-    dj = np.where(good[nbr][..., None], disp[nbr], 0.0)
-    x = np.concatenate([np.ones((*dx.shape[:2], 1)), dx], axis=2)  # (n, k, 3)
-    a = np.einsum("nk,nki,nkj->nij", w, x, x)
-    scale = np.einsum("nk,nki->n", w, dx**2) + 1.0
-    a[:, 1, 1] += 1e-6 * scale
-    a[:, 2, 2] += 1e-6 * scale
-    b = np.einsum("nk,nki,nkj->nij", w, x, dj)
-    valid = w.sum(axis=1) >= 3
-    a[~valid] = np.eye(3)
-    return np.linalg.solve(a, b), valid
-
-
-def _masked_median(x, mask):
-    """Median over axis 1 of ``x (n, k, c)`` where ``mask (n, k)``; NaN where none."""
-    xs = np.sort(np.where(mask[..., None], x, np.inf), axis=1)
-    cnt = mask.sum(axis=1)
-    lo = np.clip((cnt - 1) // 2, 0, None)
-    hi = np.clip(cnt // 2, 0, x.shape[1] - 1)
-    take = np.take_along_axis
-    med = 0.5 * (take(xs, lo[:, None, None], 1)[:, 0] + take(xs, hi[:, None, None], 1)[:, 0])
-    med[cnt == 0] = np.nan
-    return med
-
-
-def _mistracks(pos, disp, good, nbr, tol):
-    """Targets whose displacement departs from their neighbours' by more than ``tol``.
-
-    Returns ``(outlier (n,), predicted displacement (n, 2), valid (n,))``. First a
-    robust screen against the median of the neighbours' displacements (a threshold of
-    ``tol`` + 3 MAD, so a strain gradient across the neighbourhood is not an outlier)
-    removes gross mis-tracks without condemning their innocent neighbours; then a
-    local affine fit without them gives the prediction and the final test.
-    """
-    dn = disp[nbr]
-    gn = good[nbr]
-    med = _masked_median(dn, gn)
-    mad = _masked_median(np.abs(dn - med[:, None, :]), gn)
-    with np.errstate(invalid="ignore"):
-        gross = good & (
-            np.linalg.norm(disp - med, axis=1) > tol + 3 * 1.4826 * np.linalg.norm(mad, axis=1)
-        )
-    pred, valid = _neighbour_prediction(pos, disp, good & ~gross, nbr)
-    res = np.linalg.norm(disp - pred, axis=1)
-    with np.errstate(invalid="ignore"):
-        out = good & (gross | (valid & (res > tol)))
-    return out, pred, valid
+def _polarity(win):
+    """``(n, h, w) -> (n,)``: +1 where the window's centre is bright, -1 where dark."""
+    c = win[:, win.shape[1] // 2, win.shape[2] // 2]
+    return np.where(c >= 0.5 * (win.min((1, 2)) + win.max((1, 2))), 1.0, -1.0)
 
 
 def _take(ref: sp.IcgnReference, sel) -> sp.IcgnReference:
@@ -549,7 +487,7 @@ class TrackingSession:
         nrun = new._run
         disp = np.where(good[:, None], seed - run.pos0, 0.0)
         if run.nbr is not None:
-            coef, valid = _neighbour_affine(run.pos0, disp, good, run.nbr)
+            coef, valid = neighbour_affine(run.pos0, disp, good, run.nbr)
             fill = ~good & valid
             seed[fill] = run.pos0[fill] + coef[fill, 0, :]
             grad = np.where(valid[:, None, None], coef[:, 1:, :], 0.0)  # d(dv, du)/d(row, col)
@@ -656,32 +594,68 @@ class TrackingSession:
 
 
 class _Run:
-    """State of one ``track`` call (positions, templates); discarded afterwards."""
+    """State of one ``track`` call (positions, templates); discarded afterwards.
+
+    Every field is declared in ``__init__``; :meth:`first_frame` fills the per-target
+    state from frame 0, :meth:`step` advances it. A :class:`TrackingSession` pickles
+    its ``_Run`` between chunks (the checkpoints).
+    """
+
+    #: fields a checkpoint written before they were declared here may lack
+    _LATE_FIELDS = (
+        ("ref", None),
+        ("ext", None),
+        ("tmpl", None),
+        ("tmpl_ok", None),
+        ("trusted", None),
+        ("reseeded", False),
+    )
 
     def __init__(self, cfg: HybridTracker, first: np.ndarray, pos0: np.ndarray, area):
+        n = len(pos0)
         self.cfg = cfg
         self.shape = first.shape
-        self.n = len(pos0)
+        self.n = n
         self.pos0 = pos0
+        self.first = first  # frame 0, until first_frame has used it
         if area is None:
             area = self._probe_area(first, pos0)
-        r_dot = math.sqrt(float(np.nanmedian(area)) / math.pi)
-        self.r_dot = r_dot
-        self.radius = cfg.subset_radius or math.ceil(1.2 * r_dot + 5)
-        self.first = first
-        k = min(cfg.neighbours, self.n - 1)
-        self.nbr = None
-        if k >= 3:
-            _, self.nbr = cKDTree(pos0).query(pos0, k=k + 1)
-            self.nbr = self.nbr[:, 1:]
+        self.r_dot = math.sqrt(float(np.nanmedian(area)) / math.pi)
+        self.radius = cfg.subset_radius or math.ceil(1.2 * self.r_dot + 5)
+        k = min(cfg.neighbours, n - 1)
+        #: (n, k) indices of each target's nearest neighbours in frame 0, or None
+        self.nbr = cKDTree(pos0).query(pos0, k=k + 1)[1][:, 1:] if k >= 3 else None
+        # motion: position (row, col), velocity per frame, frame of the last measurement
+        self.pos = pos0.copy()
+        self.vel = np.zeros((n, 2))
+        self.t_last = np.zeros(n, np.int64)
+        self.visible = np.ones(n, bool)
+        #: measured cleanly (ZNCC >= zncc_threshold) in the last frame; None before it
+        self.trusted: np.ndarray | None = None
+        self.reseeded = False  # the next step follows TrackingSession.reseeded
+        # templates: integer centre, sub-pixel offset, affine shape, frame taken from
+        self.center = np.zeros((n, 2), np.int64)
+        self.delta = np.zeros((n, 2))
+        self.affine = np.zeros((n, 4))  # u_x, u_y, v_x, v_y
+        self.t_template = np.zeros(n, np.int64)
+        self.ref: sp.IcgnReference | None = None  # method "icgn": reference subsets
+        self.ext: np.ndarray | None = None  # ... and their largest point offset (n,)
+        self.tmpl: np.ndarray | None = None  # method "biquadratic": (n, t, t) templates
+        self.tmpl_ok: np.ndarray | None = None  # ... and which of them are usable (n,)
+        # frame 0's look, the yardstick of the contrast checks (first_frame)
+        self.polarity = np.ones(n)  # +1 bright dots, -1 dark dots
+        self.contrast0 = 0.0  # median max - min of the windows
+        self.level0 = 0.0  # median mean grey level of the windows
+        self.contrast_t0 = np.zeros(n)  # each target's own max - min
+
+    def __setstate__(self, state):
+        self.__dict__.update(dict(self._LATE_FIELDS))
+        self.__dict__.update(state)
 
     def _probe_area(self, img, pos):
         half = int(min(40, (min(img.shape) - 1) // 2))
         win, org, _ = sp.extract_windows(img, np.rint(pos).astype(int), half)
-        c = win[:, half, half]
-        mid = 0.5 * (win.min((1, 2)) + win.max((1, 2)))
-        pol = np.where(c >= mid, 1.0, -1.0)
-        _, area, _ = sp.ptv_centroids(win, pos - org, pol)
+        _, area, _ = sp.ptv_centroids(win, pos - org, _polarity(win))
         if not np.isfinite(area).any():
             raise ValueError("no target blobs found at start's u, v in frame 0")
         return area
@@ -691,8 +665,6 @@ class _Run:
     def _set_templates(self, img, pos, sel, t=0):
         """(Re)build the templates of targets ``sel`` from frame ``t`` at ``pos[sel]``."""
         cfg = self.cfg
-        if not hasattr(self, "t_template"):
-            self.t_template = np.zeros(self.n, np.int64)
         self.t_template[sel] = t
         center = np.rint(pos[sel]).astype(np.int64)
         if cfg.method == "icgn":
@@ -709,8 +681,8 @@ class _Run:
             st = ref.status.copy()
             st[~inside] = sp.OUT_OF_WINDOW
             ref = ref._replace(status=st)
-            self.ref = ref if not hasattr(self, "ref") else _merge(self.ref, ref, sel)
-            if not hasattr(self, "ext"):
+            self.ref = ref if self.ref is None else _merge(self.ref, ref, sel)
+            if self.ext is None:
                 self.ext = np.zeros(self.n)
             used = ref.weight > 0
             self.ext[sel] = np.max(
@@ -718,7 +690,7 @@ class _Run:
             )
         else:
             win, org, inside = sp.extract_windows(img, center, self.radius)
-            if not hasattr(self, "tmpl"):
+            if self.tmpl is None:
                 self.tmpl = np.zeros((self.n, *win.shape[1:]))
                 self.tmpl_ok = np.zeros(self.n, bool)
             self.tmpl[sel] = win
@@ -728,20 +700,12 @@ class _Run:
         self.affine[sel] = 0.0
 
     def first_frame(self):
+        """Polarity, contrast and templates from frame 0; frame 0's result."""
         n = self.n
-        self.center = np.zeros((n, 2), np.int64)
-        self.delta = np.zeros((n, 2))
-        self.affine = np.zeros((n, 4))  # u_x, u_y, v_x, v_y
-        self.pos = self.pos0.copy()
-        self.vel = np.zeros((n, 2))
-        self.t_last = np.zeros(n, np.int64)
-        self.visible = np.ones(n, bool)
         img = self.first
         half = self._window_half()
         win, _, inside = sp.extract_windows(img, np.rint(self.pos).astype(int), half)
-        c = win[:, half, half]
-        mid = 0.5 * (win.min((1, 2)) + win.max((1, 2)))
-        self.polarity = np.where(c >= mid, 1.0, -1.0)
+        self.polarity = _polarity(win)
         self.contrast0 = (
             np.median((win.max((1, 2)) - win.min((1, 2)))[inside]) if inside.any() else 0
         )
@@ -777,7 +741,7 @@ class _Run:
         if sel is None:
             sel = np.arange(self.n)
         a = float(np.abs(self.affine[sel]).reshape(-1, 2, 2).sum(2).max(initial=0))
-        if cfg.method == "icgn" and hasattr(self, "ext"):
+        if cfg.method == "icgn" and self.ext is not None:
             ext = float(self.ext[sel].max(initial=1.0))
             return math.ceil(ext * (1 + a) + 1.5) + cfg.order // 2 + 3
         return math.ceil(self.radius * (1 + a) + 1.5) + cfg.search + 2
@@ -894,11 +858,11 @@ class _Run:
         """
         tmpl0 = self.t_template == 0
         good = self.visible & np.isfinite(self.pos).all(axis=1)
-        good &= getattr(self, "trusted", good) & tmpl0
+        good &= (good if self.trusted is None else self.trusted) & tmpl0
         if good.sum() < 3:
             return
         disp = np.where(good[:, None], self.pos - self.pos0, 0.0)
-        coef, valid = _neighbour_affine(self.pos0, disp, good, self.nbr)
+        coef, valid = neighbour_affine(self.pos0, disp, good, self.nbr)
         grad = coef[:, 1:, :]  # d(dv, du) / d(row, col)
         nb = np.stack([grad[:, 1, 1], grad[:, 0, 1], grad[:, 1, 0], grad[:, 0, 0]], axis=1)
         use = tmpl0 & valid & np.isfinite(nb).all(axis=1)
@@ -917,9 +881,7 @@ class _Run:
         """
         if self.cfg.ptv == "always" or reseeded:
             return np.ones(self.n, bool)
-        trusted = getattr(self, "trusted", None)
-        if trusted is None:
-            trusted = self.visible
+        trusted = self.visible if self.trusted is None else self.trusted
         slow = np.abs(self.vel * gap[:, None]).max(axis=1) <= 1.0
         return ~(trusted & slow & (gap == 1))
 
@@ -931,7 +893,7 @@ class _Run:
         allx = np.arange(n)
         # just after a reseed the "motion" is the seed's own error, not a motion the
         # neighbours could vouch for: the labelled seeds stand in for that check once
-        reseeded = getattr(self, "reseeded", False)
+        reseeded = self.reseeded
         self.reseeded = False
         if cfg.method == "icgn" and self.nbr is not None and not reseeded:
             self._shape_from_neighbours()
@@ -952,7 +914,7 @@ class _Run:
         bad = ~ok & ~oov
         if self.nbr is not None and not reseeded:
             # compare motion per frame: targets may have missed different frames
-            out, rpred, valid = _mistracks(
+            out, rpred, valid = mistracks(
                 self.pos, disp / gap, ok & ~oov, self.nbr, cfg.mistrack_tol / gap[:, 0]
             )
             dpred = rpred * gap
