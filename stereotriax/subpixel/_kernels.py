@@ -380,9 +380,94 @@ def _nb_solve6(a, b, x):
 
 
 @_njit_inline
+def _nb_cubic_at(cfl, uw, rr, cc):
+    # value at (rr, cc) of the cubic B-spline with coefficients cfl (flat, rows of uw)
+    r0 = np.uint64(rr)  # rr, cc >= 1 here: truncation is the floor
+    c0 = np.uint64(cc)
+    t = rr - np.float64(r0)
+    s = 1.0 - t
+    t2 = t * t
+    t3 = t2 * t
+    r_0 = s * s * s / 6.0
+    r_1 = (4.0 - 6.0 * t2 + 3.0 * t3) / 6.0
+    r_2 = (1.0 + 3.0 * t + 3.0 * t2 - 3.0 * t3) / 6.0
+    r_3 = t3 / 6.0
+    t = cc - np.float64(c0)
+    s = 1.0 - t
+    t2 = t * t
+    t3 = t2 * t
+    c_0 = s * s * s / 6.0
+    c_1 = (4.0 - 6.0 * t2 + 3.0 * t3) / 6.0
+    c_2 = (1.0 + 3.0 * t + 3.0 * t2 - 3.0 * t3) / 6.0
+    c_3 = t3 / 6.0
+    q = (r0 - _U1) * uw + c0 - _U1
+    a0 = c_0 * cfl[q] + c_1 * cfl[q + _U1] + c_2 * cfl[q + _U2] + c_3 * cfl[q + _U3]
+    q += uw
+    a1 = c_0 * cfl[q] + c_1 * cfl[q + _U1] + c_2 * cfl[q + _U2] + c_3 * cfl[q + _U3]
+    q += uw
+    a2 = c_0 * cfl[q] + c_1 * cfl[q + _U1] + c_2 * cfl[q + _U2] + c_3 * cfl[q + _U3]
+    q += uw
+    a3 = c_0 * cfl[q] + c_1 * cfl[q + _U1] + c_2 * cfl[q + _U2] + c_3 * cfl[q + _U3]
+    return r_0 * a0 + r_1 * a1 + r_2 * a2 + r_3 * a3
+
+
+@_njit_inline
+def _nb_quintic_at(cfl, uw, rr, cc):
+    # the same for the quintic B-spline, (rr, cc) >= 2, branch-free weights
+    r0 = np.uint64(rr)  # rr, cc >= 2 here: truncation is the floor
+    c0 = np.uint64(cc)
+    r_0, r_1, r_2, r_3, r_4, r_5 = _nb_quintic(rr - np.float64(r0))
+    c_0, c_1, c_2, c_3, c_4, c_5 = _nb_quintic(cc - np.float64(c0))
+    q = (r0 - _U2) * uw + c0 - _U2
+    g = 0.0
+    for rw in (r_0, r_1, r_2, r_3, r_4, r_5):
+        g += rw * (
+            c_0 * cfl[q]
+            + c_1 * cfl[q + _U1]
+            + c_2 * cfl[q + _U2]
+            + c_3 * cfl[q + _U3]
+            + c_4 * cfl[q + _U4]
+            + c_5 * cfl[q + _U5]
+        )
+        q += uw
+    return g
+
+
+@_njit_inline
+def _nb_accumulate(acc, k, g, wk, fk, x, yv, jr, sgr):
+    # the Gauss-Newton sums over the points, point k added: acc = (sum w, sum g,
+    # sum g^2, sum f g, sum f, sum g J (6), sum g J_s (6)); jr, sgr are the flat
+    # (K * 6) steepest-descent images and (K * 2) spline gradients of the target
+    sw, sg, sgg, sfg, sf, j0, j1, j2, j3, j4, j5, s0, s1, s2, s3, s4, s5 = acc
+    q = np.uint64(k) * _U6
+    r = np.uint64(k) * _U2
+    gx = g * sgr[r]
+    gy = g * sgr[r + _U1]
+    return (
+        sw + wk,
+        sg + g,
+        sgg + g * g,
+        sfg + fk * g,
+        sf + fk,
+        j0 + g * jr[q],
+        j1 + g * jr[q + _U1],
+        j2 + g * jr[q + _U2],
+        j3 + g * jr[q + _U3],
+        j4 + g * jr[q + _U4],
+        j5 + g * jr[q + _U5],
+        s0 + gx,
+        s1 + gx * x,
+        s2 + gx * yv,
+        s3 + gy,
+        s4 + gy * x,
+        s5 + gy * yv,
+    )
+
+
+@_njit_inline
 def _nb_sample(cf, rr, cc, order, wr, wc):
     # value of the B-spline with coefficients cf (h, w) at (rr, cc), both >= order // 2
-    # (any order; the cubic is written out in _nb_icgn_target)
+    # (any order; the cubic and quintic are written out: _nb_cubic_at, _nb_quintic_at)
     r0 = int(rr)  # rr, cc are positive here: truncation is the floor
     c0 = int(cc)
     half = order // 2
@@ -599,175 +684,46 @@ def _nb_icgn_target(cf, i, ref, out, order, max_iter, tol, tmp):
         if outside or not np.isfinite(m02 + m12):
             status[i] = OUT_OF_WINDOW
             return
-        sw = 0.0
-        sg = 0.0
-        sgg = 0.0
-        sfg = 0.0
-        sf = 0.0
-        j0 = 0.0
-        j1 = 0.0
-        j2 = 0.0
-        j3 = 0.0
-        j4 = 0.0
-        j5 = 0.0
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
-        s3 = 0.0
-        s4 = 0.0
-        s5 = 0.0
-        if order == 3:  # written out: the cubic B-spline is the default
-            # flat, unsigned indices: no negative-index wraparound in the hot loop
+        acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        # one loop per interpolant, the cubic and quintic written out (flat unsigned
+        # indices, no array arguments): a branch on the order inside the point loop
+        # costs ~40 % (measured)
+        if order == 3:
             for k in range(kend):
                 wk = wr_[k]
                 if sparse and wk == 0.0:
                     continue
                 x = xr_[k]
                 yv = er_[k]
-                rr = r_rel + m10 * x + m11 * yv
-                cc = c_rel + m00 * x + m01 * yv
-                r0 = np.uint64(rr)  # rr, cc >= 1 here: truncation is the floor
-                c0 = np.uint64(cc)
-                t = rr - np.float64(r0)
-                s = 1.0 - t
-                t2 = t * t
-                t3 = t2 * t
-                r_0 = s * s * s / 6.0
-                r_1 = (4.0 - 6.0 * t2 + 3.0 * t3) / 6.0
-                r_2 = (1.0 + 3.0 * t + 3.0 * t2 - 3.0 * t3) / 6.0
-                r_3 = t3 / 6.0
-                t = cc - np.float64(c0)
-                s = 1.0 - t
-                t2 = t * t
-                t3 = t2 * t
-                c_0 = s * s * s / 6.0
-                c_1 = (4.0 - 6.0 * t2 + 3.0 * t3) / 6.0
-                c_2 = (1.0 + 3.0 * t + 3.0 * t2 - 3.0 * t3) / 6.0
-                c_3 = t3 / 6.0
-                q = (r0 - _U1) * uw + c0 - _U1
-                a0 = c_0 * cfl[q] + c_1 * cfl[q + _U1] + c_2 * cfl[q + _U2] + c_3 * cfl[q + _U3]
-                q += uw
-                a1 = c_0 * cfl[q] + c_1 * cfl[q + _U1] + c_2 * cfl[q + _U2] + c_3 * cfl[q + _U3]
-                q += uw
-                a2 = c_0 * cfl[q] + c_1 * cfl[q + _U1] + c_2 * cfl[q + _U2] + c_3 * cfl[q + _U3]
-                q += uw
-                a3 = c_0 * cfl[q] + c_1 * cfl[q + _U1] + c_2 * cfl[q + _U2] + c_3 * cfl[q + _U3]
-                g = wk * (r_0 * a0 + r_1 * a1 + r_2 * a2 + r_3 * a3)
-                fk = fr_[k]
-                sw += wk
-                sg += g
-                sgg += g * g
-                sfg += fk * g
-                sf += fk
-                q = np.uint64(k) * _U6
-                j0 += g * jr_[q]
-                j1 += g * jr_[q + _U1]
-                j2 += g * jr_[q + _U2]
-                j3 += g * jr_[q + _U3]
-                j4 += g * jr_[q + _U4]
-                j5 += g * jr_[q + _U5]
-                q = np.uint64(k) * _U2
-                gx = g * sg_[q]
-                gy = g * sg_[q + _U1]
-                s0 += gx
-                s1 += gx * x
-                s2 += gx * yv
-                s3 += gy
-                s4 += gy * x
-                s5 += gy * yv
-        elif order == 5:  # written out too: flat unsigned indices, branch-free weights
+                g = wk * _nb_cubic_at(
+                    cfl, uw, r_rel + m10 * x + m11 * yv, c_rel + m00 * x + m01 * yv
+                )
+                acc = _nb_accumulate(acc, k, g, wk, fr_[k], x, yv, jr_, sg_)
+        elif order == 5:
             for k in range(kend):
                 wk = wr_[k]
                 if sparse and wk == 0.0:
                     continue
                 x = xr_[k]
                 yv = er_[k]
-                rr = r_rel + m10 * x + m11 * yv
-                cc = c_rel + m00 * x + m01 * yv
-                r0 = np.uint64(rr)  # rr, cc >= 2 here: truncation is the floor
-                c0 = np.uint64(cc)
-                t = rr - np.float64(r0)
-                r_0, r_1, r_2, r_3, r_4, r_5 = _nb_quintic(t)
-                t = cc - np.float64(c0)
-                c_0, c_1, c_2, c_3, c_4, c_5 = _nb_quintic(t)
-                q = (r0 - _U2) * uw + c0 - _U2
-                g = 0.0
-                for rw in (r_0, r_1, r_2, r_3, r_4, r_5):
-                    g += rw * (
-                        c_0 * cfl[q]
-                        + c_1 * cfl[q + _U1]
-                        + c_2 * cfl[q + _U2]
-                        + c_3 * cfl[q + _U3]
-                        + c_4 * cfl[q + _U4]
-                        + c_5 * cfl[q + _U5]
-                    )
-                    q += uw
-                g *= wk
-                fk = fr_[k]
-                sw += wk
-                sg += g
-                sgg += g * g
-                sfg += fk * g
-                sf += fk
-                q = np.uint64(k) * _U6
-                j0 += g * jr_[q]
-                j1 += g * jr_[q + _U1]
-                j2 += g * jr_[q + _U2]
-                j3 += g * jr_[q + _U3]
-                j4 += g * jr_[q + _U4]
-                j5 += g * jr_[q + _U5]
-                q = np.uint64(k) * _U2
-                gx = g * sg_[q]
-                gy = g * sg_[q + _U1]
-                s0 += gx
-                s1 += gx * x
-                s2 += gx * yv
-                s3 += gy
-                s4 += gy * x
-                s5 += gy * yv
+                g = wk * _nb_quintic_at(
+                    cfl, uw, r_rel + m10 * x + m11 * yv, c_rel + m00 * x + m01 * yv
+                )
+                acc = _nb_accumulate(acc, k, g, wk, fr_[k], x, yv, jr_, sg_)
         else:
             for k in range(kend):
-                wk = wt[i, k]
+                wk = wr_[k]
                 if wk == 0.0:
                     continue
-                x = xi[i, k]
-                yv = eta[i, k]
-                g = wk * _nb_sample(
-                    cf, r_rel + m10 * x + m11 * yv, c_rel + m00 * x + m01 * yv, order, wr, wc
-                )
-                fk = f[i, k]
-                sw += wk
-                sg += g
-                sgg += g * g
-                sfg += fk * g
-                sf += fk
-                j0 += g * jac[i, k, 0]
-                j1 += g * jac[i, k, 1]
-                j2 += g * jac[i, k, 2]
-                j3 += g * jac[i, k, 3]
-                j4 += g * jac[i, k, 4]
-                j5 += g * jac[i, k, 5]
-                gx = g * sgrad[i, k, 0]
-                gy = g * sgrad[i, k, 1]
-                s0 += gx
-                s1 += gx * x
-                s2 += gx * yv
-                s3 += gy
-                s4 += gy * x
-                s5 += gy * yv
-        jg[0] = j0
-        jg[1] = j1
-        jg[2] = j2
-        jg[3] = j3
-        jg[4] = j4
-        jg[5] = j5
-        jgs[0] = s0
-        jgs[1] = s1
-        jgs[2] = s2
-        jgs[3] = s3
-        jgs[4] = s4
-        jgs[5] = s5
-        sums = (sw, sg, sgg, sfg, sf)
+                x = xr_[k]
+                yv = er_[k]
+                rr = r_rel + m10 * x + m11 * yv
+                g = wk * _nb_sample(cf, rr, c_rel + m00 * x + m01 * yv, order, wr, wc)
+                acc = _nb_accumulate(acc, k, g, wk, fr_[k], x, yv, jr_, sg_)
+        for a in range(6):
+            jg[a] = acc[5 + a]
+            jgs[a] = acc[11 + a]
+        sums = (acc[0], acc[1], acc[2], acc[3], acc[4])
         if _nb_gn_step(i, ref, out, tmp, sums, (m00, m01, m02, m10, m11, m12), rad, tol):
             return
 
