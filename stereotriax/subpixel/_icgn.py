@@ -159,20 +159,10 @@ def icgn_reference(
     )
     g2 = fx**2 + fy**2
     gmax = g2.max(axis=1)
-    # the flat majority of a dot's subset sets the noise level of the gradient: keep
-    # pixels clearly above it (noise-only pixels add no information, only iterations)
-    gnoise = np.median(g2, axis=1)
-    keep = g2 >= np.maximum((edge_fraction**2) * gmax, _NOISE_K * gnoise)[:, None]
-    # ... and only near the dot's edge: noise alone passes that test in a few per cent
-    # of the background pixels, scattered over the subset
-    side = 2 * radius + 1
-    strong = (g2 >= 0.09 * gmax[:, None]).reshape(n, side, side)
-    plane = np.zeros((3, 3, 3), bool)
-    plane[1] = True
-    band = ndi.binary_dilation(strong, structure=plane, iterations=_BAND)
-    keep &= band.reshape(n, -1)
-    if pixels == "all":
-        keep = np.ones_like(keep)
+    if pixels == "edge":
+        keep = _edge_pixels(g2, gmax, radius, edge_fraction)
+    else:
+        keep = np.ones(g2.shape, bool)
     kmax = max(int(keep.sum(axis=1).max()), 1)
     idx = np.argsort(~keep, axis=1, kind="stable")[:, :kmax]  # kept pixels first
     take = np.take_along_axis
@@ -234,6 +224,27 @@ def icgn_reference(
         np.stack([sx, sy], axis=2),
         jac_s.sum(1),
     )
+
+
+def _edge_pixels(g2, gmax, radius, edge_fraction):
+    """The subset pixels :func:`icgn_reference` keeps with ``pixels="edge"``.
+
+    ``g2 (n, side * side)`` squared gradient magnitudes, ``gmax (n,)`` their largest
+    -> ``(n, side * side) bool``.
+    """
+    n = len(g2)
+    # the flat majority of a dot's subset sets the noise level of the gradient: keep
+    # pixels clearly above it (noise-only pixels add no information, only iterations)
+    gnoise = np.median(g2, axis=1)
+    keep = g2 >= np.maximum((edge_fraction**2) * gmax, _NOISE_K * gnoise)[:, None]
+    # ... and only near the dot's edge: noise alone passes that test in a few per cent
+    # of the background pixels, scattered over the subset
+    side = 2 * radius + 1
+    strong = (g2 >= 0.09 * gmax[:, None]).reshape(n, side, side)
+    plane = np.zeros((3, 3, 3), bool)
+    plane[1] = True
+    band = ndi.binary_dilation(strong, structure=plane, iterations=_BAND)
+    return keep & band.reshape(n, -1)
 
 
 def _solve_truncated(hess, b, scale, basis, keep):
