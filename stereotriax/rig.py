@@ -17,31 +17,27 @@ run that never stopped. Checkpoints are pickles: open only your own.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
-import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import xarray as xr
 
-from stereotriax import assess, io, triaxial
+from stereotriax import _checkpoint, assess, io
+from stereotriax._analysis import Measurement, regression_strains
 from stereotriax._validation import check_choice
 from stereotriax._version import __version__
 from stereotriax.camera import PinholeCamera
 from stereotriax.errors import (
-    CheckpointError,
     CorruptImageError,
     DetectionError,
-    ResultsReadError,
     StereoConsistencyError,
     TrackingError,
 )
-from stereotriax.strain import StrainMesh, face_average, regression_axial_strain
+from stereotriax.strain import StrainMesh
 from stereotriax.targets import TargetGrid
 from stereotriax.tracking import HybridTracker
 from stereotriax.triangulate import triangulate
@@ -382,181 +378,6 @@ def _merge_faces(per_face: list[xr.Dataset]) -> xr.Dataset:
         theta0=np.arctan2(first["x"], first["z"]).drop_vars("time"),
     )
     return annotate(out.transpose("time", "face", "target"), status=STATUS["triangulation"])
-
-
-def _regression_strains(
-    points: xr.Dataset, *, height: float | None = None, mid_height: float | None = None
-) -> xr.Dataset:
-    """Regression axial strain over the whole height and its middle third, by face."""
-    return xr.concat(
-        [
-            regression_axial_strain(
-                points, domain=d, specimen_height=height, mid_height=mid_height
-            ).expand_dims(domain=[d])
-            for d in ("whole", "middle_third")
-        ],
-        "domain",
-        combine_attrs="drop_conflicts",
-    )
-
-
-@dataclass(frozen=True)
-class Measurement:
-    """Results of :meth:`Test.measure`, and of :meth:`analyse` for the stiffness.
-
-    Attributes
-    ----------
-    points
-        ``x``, ``y``, ``z`` (mm), ``miss_distance`` (mm), ``expected_miss`` (mm, what
-        the calibration allows: :func:`expected_miss_distance`), ``status``
-        (``STATUS["triangulation"]``) over ``(time, face, target)``; coordinates
-        ``row``, ``col``, ``Y0``, ``theta0``.
-    strains
-        Element strains over ``(time, face, element)`` (see
-        :meth:`~stereotriax.strain.StrainMesh.strains`).
-    axial
-        Regression axial strain over ``(domain, time, face)``, ``domain`` in
-        ``("whole", "middle_third")`` (:func:`~stereotriax.strain.regression_axial_strain`;
-        of the specimen height ``H0`` once :meth:`analyse` knows it).
-    tracks
-        Tracking results per camera name, over ``(time, target)`` (pixels).
-    precision
-        Scatter of the stationary frames (:func:`~stereotriax.assess.precision`), or
-        None when no stationary frames were named.
-    average
-        From :meth:`analyse`, over ``time``: the face averages of the element strains
-        (``eps_a``, ``eps_r``, ``eps_theta``, ... (1)), ``eps_lat`` (1,
-        ``(eps_r + eps_theta)/2``), and ``eps_a_regression`` (1) over
-        ``(domain, time)``, the face-averaged regression axial strain.
-    global_strains
-        From :meth:`analyse` with a test log, over ``time`` (the photo times): the log
-        interpolated (``axial_load`` kN, ``ram_displacement`` mm, ``volume_change``
-        mm3, pressures kPa, ``status`` = ``STATUS["alignment"]``), the global strains
-        ``eps_a``, ``eps_v``, ``eps_r`` (1, paper Eq. 7 corrected:
-        ``eps_r = 1 - sqrt((1 - eps_v)/(1 - eps_a))``), ``area_corrected`` (mm2),
-        ``q``, ``sigma3_eff``, ``sigma1_eff``, ``p_eff`` (kPa) where the log allows.
-    stiffness
-        From :meth:`analyse`: ``E_sec`` (MPa), ``eps_a`` (1, increment from the stage
-        start) and ``status`` (``STATUS["modulus"]``) over ``(source, time)`` with
-        ``source`` in ``("local_whole", "local_middle_third", "external")`` (external:
-        the ram), ``q`` (kPa increment) over ``time`` when there is a ``q``;
-        ``nu_sec`` (1) over ``time``, the secant Poisson's ratio of the face-averaged
-        element strains against the local axial strain (NaN below 0.01 % axial
-        strain, where it is the ratio of two noises); ``nu``, ``nu_stderr`` (1)
-        scalars, the slope fitted to all frames in log strain.
-    degradation
-        From :meth:`analyse` with a ``q``: the secant stiffness on log-spaced strain
-        bins (:func:`~stereotriax.triaxial.degradation_curve`), ``E_sec``,
-        ``E_sec_std`` (MPa), ``eps_a`` (1), ``n_points`` over ``(source, bin)``;
-        coordinates ``bin_lower``, ``bin_upper`` (1).
-    """
-
-    points: xr.Dataset
-    strains: xr.Dataset
-    axial: xr.Dataset
-    tracks: dict[str, xr.Dataset] = field(default_factory=dict)
-    precision: xr.Dataset | None = None
-    average: xr.Dataset | None = None
-    global_strains: xr.Dataset | None = None
-    stiffness: xr.Dataset | None = None
-    degradation: xr.Dataset | None = None
-
-    _GROUPS = (
-        "strains",
-        "axial",
-        "precision",
-        "average",
-        "global_strains",
-        "stiffness",
-        "degradation",
-    )
-
-    def analyse(
-        self,
-        *,
-        test_log: xr.Dataset | None = None,
-        height: float | None = None,
-        diameter: float | None = None,
-        mid_height: float | None = None,
-        reference: int = 0,
-        bins_per_decade: int = 10,
-        max_gap: float | None = None,
-    ) -> Measurement:
-        """Go on to the stiffness: face averages, global strains, E_sec, Poisson's ratio.
-
-        Parameters
-        ----------
-        test_log
-            The loading frame's log over ``time`` on the photos' clock (same kind:
-            seconds or datetime64), as :func:`~stereotriax.triaxial.read_test_log`
-            gives; ``deviator_stress`` (kPa) may stand in for ``axial_load``.
-        height, diameter
-            The specimen's initial height ``H0`` and diameter ``D0`` (mm). ``H0`` sets
-            the regression domains (the middle third of ``H0``, centred on
-            ``mid_height``); both are needed for the global strains and the corrected
-            area.
-        mid_height
-            World ``y`` (mm) of the specimen's mid-height; default the middle of the
-            span the targets cover.
-        reference
-            Time index of the stage start.
-        bins_per_decade
-            Strain bins of the degradation curve.
-
-        Returns
-        -------
-        Measurement
-            A copy with ``axial`` recomputed over ``H0`` and ``average``,
-            ``global_strains``, ``stiffness``, ``degradation`` filled where the inputs
-            allow (see the class's attributes for their variables and units).
-        """
-        from dataclasses import replace
-
-        return replace(
-            self,
-            **_analysis(
-                self, test_log, height, diameter, mid_height, reference, bins_per_decade, max_gap
-            ),
-        )
-
-    def to_netcdf(self, path) -> Path:
-        """Write everything to one netCDF file (groups), atomically."""
-        path = Path(path)
-        with io.atomic_path(path) as tmp:
-            self.points.to_netcdf(tmp, engine="h5netcdf", mode="w")
-            for name in self._GROUPS:
-                ds = getattr(self, name)
-                if ds is not None:
-                    ds.to_netcdf(tmp, engine="h5netcdf", mode="a", group=name)
-            for cam, ds in self.tracks.items():
-                ds.to_netcdf(tmp, engine="h5netcdf", mode="a", group=f"tracks/{cam}")
-        return path
-
-    @classmethod
-    def open(cls, path) -> Measurement:
-        """Read a file written by :meth:`to_netcdf`."""
-        import h5py
-
-        path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(f"results file {str(path)!r} does not exist")
-
-        def load(group=None):
-            with xr.open_dataset(path, engine="h5netcdf", group=group) as ds:
-                return ds.load()
-
-        try:
-            with h5py.File(path, "r") as h5:
-                groups = set(h5.keys())
-                cams = list(h5["tracks"].keys()) if "tracks" in h5 else []
-        except OSError as exc:
-            raise ResultsReadError(
-                f"results file {str(path)!r} is corrupt or not a stereotriax results file "
-                f"({exc}); write it again"
-            ) from exc
-        parts = {name: load(name) if name in groups else None for name in cls._GROUPS}
-        tracks = {cam: load(f"tracks/{cam}") for cam in cams}
-        return cls(points=load(), tracks=tracks, **parts)
 
 
 def _default_axis(faces: Sequence[Face]) -> str:
@@ -939,7 +760,7 @@ class Test:
             ckpt = Path(checkpoint)
             ckpt.mkdir(parents=True, exist_ok=True)
             if restart:
-                _clear_checkpoint(ckpt)
+                _checkpoint.clear(ckpt)
             self._check_checkpoint(ckpt, images, n, times=times, first=first)
 
         # detection is quick and serial; tracking, the long part, runs per camera,
@@ -947,6 +768,27 @@ class Test:
         def run(fn, *args):
             return fn(*args) if executor is None else executor.submit(fn, *args)
 
+        starts = self._detect_first(images, first)
+        jobs = self._submit(images, starts, times, ckpt, run)
+        tracks = {
+            c: xr.concat([j if isinstance(j, xr.Dataset) else j.result() for j in js], "time")
+            for c, js in jobs.items()
+        }
+        points = self._points(tracks, times)
+        mesh = StrainMesh.from_grid(points, layout=self.grid.layout)
+        strains = mesh.strains(points, axis=self.axis, cell_axis=self._cell_axes())
+        axial = regression_strains(points)
+        precision = None
+        if still is not None:
+            frames_still = points.isel(time=still)
+            windows = (1, 5) if frames_still.sizes["time"] > 5 else (1,)
+            precision = assess.precision(frames_still, windows=windows)
+        return Measurement(
+            points=points, strains=strains, axial=axial, tracks=tracks, precision=precision
+        )
+
+    def _detect_first(self, images, first) -> dict:
+        """Detect and number the first frame of every camera; check each face's stereo."""
         starts = {}
         for face in self.faces:
             for cam in face.cameras:
@@ -961,7 +803,10 @@ class Test:
                 starts[cam] = self.grid.detect(img0)
             # swapped cameras or a wrong calibration stop here, before any tracking
             check_stereo(face, starts, refine=self.refine)
+        return starts
 
+    def _submit(self, images, starts, times, ckpt, run) -> dict:
+        """Tracking jobs per camera: finished chunks loaded, the others run by ``run``."""
         jobs = {}
         for face in self.faces:
             for cam in face.cameras:
@@ -992,22 +837,7 @@ class Test:
                                 f,
                             )
                         )
-        tracks = {
-            c: xr.concat([j if isinstance(j, xr.Dataset) else j.result() for j in js], "time")
-            for c, js in jobs.items()
-        }
-        points = self._points(tracks, times)
-        mesh = StrainMesh.from_grid(points, layout=self.grid.layout)
-        strains = mesh.strains(points, axis=self.axis, cell_axis=self._cell_axes())
-        axial = _regression_strains(points)
-        precision = None
-        if still is not None:
-            frames_still = points.isel(time=still)
-            windows = (1, 5) if frames_still.sizes["time"] > 5 else (1,)
-            precision = assess.precision(frames_still, windows=windows)
-        return Measurement(
-            points=points, strains=strains, axial=axial, tracks=tracks, precision=precision
-        )
+        return jobs
 
     def _points(self, tracks: Mapping[str, xr.Dataset], times) -> xr.Dataset:
         """Triangulate every face and flag the points whose rays miss too far."""
@@ -1086,315 +916,8 @@ class Test:
         }
 
     def _check_checkpoint(self, ckpt: Path, images, n: int, *, times, first=None) -> None:
-        """Refuse to resume from a checkpoint made for other inputs or settings.
-
-        The key holds everything that determines the result (see ``checkpoint`` in
-        :meth:`measure`); a mismatch raises :class:`~stereotriax.errors.CheckpointError`
-        naming each part that changed and how to start afresh.
-        """
-        key = self._checkpoint_key(images, n, times, first)
-        stamp = ckpt / "checkpoint.json"
-        if stamp.exists():
-            try:
-                old = json.loads(stamp.read_text())
-            except (OSError, ValueError):
-                old = {}
-            changes = _key_changes(old.get("key"), key)
-            if changes:
-                raise CheckpointError(
-                    f"checkpoint folder {str(ckpt)!r} holds the work of another run; "
-                    f"changed since: {'; '.join(changes)}. Resuming would mix the two. "
-                    "Start afresh with Test.measure(..., restart=True) (`stereotriax run "
-                    "--restart`), or use a new checkpoint folder"
-                )
-            if old.get("key") == key:
-                return
-            # photos that could not be read before can now: no finished chunk holds them
-        else:
-            leftovers = sorted(p.name for p in ckpt.glob("*.chunk*"))
-            if leftovers:
-                raise CheckpointError(
-                    f"checkpoint folder {str(ckpt)!r} holds chunks ({leftovers[0]}, ...) but "
-                    "no checkpoint.json saying what they were made from; start afresh with "
-                    "restart=True (`stereotriax run --restart`) or use a new folder"
-                )
-        digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
-        with io.atomic_path(stamp) as tmp:
-            tmp.write_text(json.dumps({"digest": digest, "key": key}))
+        """Refuse to resume from a checkpoint made for other inputs or settings."""
+        _checkpoint.stamp(ckpt, self._checkpoint_key(images, n, times, first))
 
     def _checkpoint_key(self, images, n, times, first) -> dict:
-        tracker = re.sub(r",? ?progress=\w+", "", repr(self.tracker))
-        bounds = set(range(0, n, self.chunk))
-        bounds |= {min(n, lo + self.chunk) - 1 for lo in bounds}
-        faces = {}
-        for f in self.faces:
-            cell = f.cell.to_dict() if hasattr(f.cell, "to_dict") else repr(f.cell)
-            faces[f.name] = {
-                "cameras": {c: _digest(json.dumps(cam.to_dict(), sort_keys=True))
-                            for c, cam in f.cameras.items()},
-                "cell": _digest(json.dumps(cell, sort_keys=True, default=repr)),
-            }  # fmt: skip
-        return {
-            "version": __version__,
-            "n_frames": n,
-            "chunk": self.chunk,
-            "split": self.split,
-            "tracker": tracker,
-            "grid": repr(self.grid),
-            "times": _array_digest(np.asarray(times)),
-            "faces": faces,
-            "first": {
-                c: None if first is None or c not in first else _frame_print(first[c], True)
-                for c in images
-            },
-            "frames": {
-                c: [_frame_print(_item(images[c], i), i in bounds) for i in range(n)]
-                for c in images
-            },
-        }
-
-
-# -- the analysis after the points: face averages, global strains, stiffness ----------
-
-_SOURCES = ("local_whole", "local_middle_third", "external")
-#: Axial strain increments below this (0.01 %) give no secant Poisson's ratio (NaN):
-#: near the strain resolution (about 1e-5 at 1/4 of the paper's resolution) the ratio
-#: of two strains is noise.
-_NU_MIN_STRAIN = 1e-4
-
-
-def _face_averages(strains: xr.Dataset, axial: xr.Dataset) -> xr.Dataset:
-    avg = face_average(strains)
-    avg = avg.drop_vars([v for v in ("Y0", "theta0") if v in avg])
-    if "eps_r" in avg and "eps_theta" in avg:
-        avg["eps_lat"] = ("time", 0.5 * (avg["eps_r"].values + avg["eps_theta"].values))
-    reg = face_average(axial)["eps_a"].assign_coords(domain=axial["domain"].values)
-    avg["eps_a_regression"] = reg.transpose("domain", "time")
-    return annotate(avg)
-
-
-def _deviator(aligned: xr.Dataset, gs: xr.Dataset | None, diameter) -> np.ndarray | None:
-    if gs is not None and "q" in gs:
-        return gs["q"].values
-    if "deviator_stress" in aligned:
-        return aligned["deviator_stress"].values
-    if "axial_load" in aligned and diameter is not None:
-        log.warning(
-            "q = axial load / initial area: the log lacks ram_displacement or "
-            "volume_change, so the area is not corrected"
-        )
-        return triaxial.q(aligned["axial_load"].values, np.pi * float(diameter) ** 2 / 4.0)
-    return None
-
-
-def _global(test_log, times, height, diameter, reference, max_gap):
-    aligned = triaxial.align(test_log, times, max_gap=max_gap)
-    gs = None
-    if height is not None and diameter is not None:
-        if "ram_displacement" in aligned and "volume_change" in aligned:
-            gs = triaxial.global_strains(aligned, H0=height, D0=diameter, reference=reference)
-        else:
-            log.warning("no global strains: the test log lacks ram_displacement or volume_change")
-    q = _deviator(aligned, gs, diameter)
-    out = aligned if gs is None else xr.merge([aligned, gs], combine_attrs="override")
-    if q is not None and "q" not in out:
-        out["q"] = ("time", np.asarray(q, dtype=float))
-    if gs is not None:
-        out.attrs.update(H0=float(height), D0=float(diameter))
-    return annotate(out, status=STATUS["alignment"]), q
-
-
-def _stiffness(average: xr.Dataset, gs, q, reference: int) -> xr.Dataset:
-    reg = average["eps_a_regression"]
-    strains = {
-        "local_whole": reg.sel(domain="whole").values,
-        "local_middle_third": reg.sel(domain="middle_third").values,
-    }
-    if gs is not None and "H0" in gs.attrs:
-        strains["external"] = gs["eps_a"].values
-    time = average["time"]
-    ds = xr.Dataset(coords={"time": time})
-    if q is not None:
-        parts = [triaxial.secant_modulus(q, e, start=reference) for e in strains.values()]
-        for name in ("E_sec", "eps_a", "status"):
-            ds[name] = (("source", "time"), np.stack([p[name].values for p in parts]))
-        ds["q"] = ("time", parts[0]["q"].values)
-        ds = ds.assign_coords(source=list(strains))
-    e = strains["local_whole"]
-    if "eps_lat" in average:
-        lat = average["eps_lat"].values
-        de, dl = e - e[reference], lat - lat[reference]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ds["nu_sec"] = ("time", np.where(np.abs(de) >= _NU_MIN_STRAIN, -dl / de, np.nan))
-        use = np.isfinite(de) & np.isfinite(dl)
-        nu = nu_se = np.nan
-        if use.sum() >= 3:
-            fit = triaxial.poisson_ratio(de[use], dl[use], measure="log")
-            nu, nu_se = float(fit["nu"]), float(fit["nu_stderr"])
-        ds["nu"], ds["nu_stderr"] = nu, nu_se
-    return annotate(ds, status=STATUS["modulus"])
-
-
-def _degradation(stiffness: xr.Dataset, q, bins_per_decade: int) -> xr.Dataset | None:
-    if q is None or "E_sec" not in stiffness:
-        return None
-    curves = []
-    for src in stiffness["source"].values:
-        eps = stiffness["eps_a"].sel(source=src).values
-        try:
-            d = triaxial.degradation_curve(
-                [(eps, stiffness["q"].values)], bins_per_decade=bins_per_decade
-            )
-        except ValueError as exc:  # no loading sample above the smallest strain bin
-            log.info("no degradation curve for %s: %s", src, exc)
-            continue
-        k = np.round(np.log10(d["bin_lower"].values) * bins_per_decade).astype(np.int64)
-        d = d.drop_vars(["bin_lower", "bin_upper"]).assign_coords(bin=k)
-        curves.append(d.expand_dims(source=[str(src)]))
-    if not curves:
-        return None
-    out = xr.concat(curves, "source", join="outer", fill_value={"n_points": 0})
-    k = out["bin"].values
-    out = out.assign_coords(
-        bin_lower=("bin", 10.0 ** (k / bins_per_decade)),
-        bin_upper=("bin", 10.0 ** ((k + 1) / bins_per_decade)),
-    )
-    out.attrs["bins_per_decade"] = int(bins_per_decade)
-    return annotate(out)
-
-
-def _analysis(
-    m: Measurement, test_log, height, diameter, mid_height, reference, bpd, max_gap
-) -> dict:
-    for name, value in (("height", height), ("diameter", diameter)):
-        if value is not None and not (np.isfinite(float(value)) and float(value) > 0):
-            raise ValueError(f"{name} must be a positive length in mm; got {value!r}")
-    if isinstance(reference, bool) or not (0 <= int(reference) < m.points.sizes["time"]):
-        raise ValueError(
-            f"reference must be a time index in [0, {m.points.sizes['time']}); got {reference!r}"
-        )
-    reference = int(reference)
-    axial = m.axial
-    if height is not None:
-        axial = _regression_strains(m.points, height=height, mid_height=mid_height)
-    average = _face_averages(m.strains, axial)
-    gs = q = None
-    if test_log is not None:
-        gs, q = _global(test_log, m.points["time"], height, diameter, reference, max_gap)
-    stiffness = _stiffness(average, gs, q, reference)
-    for ds in (stiffness, average):
-        if height is not None:
-            ds.attrs["H0"] = float(height)
-        if diameter is not None:
-            ds.attrs["D0"] = float(diameter)
-    return {
-        "axial": axial,
-        "average": average,
-        "global_strains": gs,
-        "stiffness": stiffness,
-        "degradation": _degradation(stiffness, q, int(bpd)),
-    }
-
-
-# --- checkpoint identity ------------------------------------------------------------------
-
-
-def _digest(text: str) -> str:
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def _array_digest(a: np.ndarray) -> str:
-    a = np.ascontiguousarray(a)
-    h = hashlib.sha256(f"{a.dtype.str}{a.shape}".encode())
-    h.update(a.view(np.uint8) if a.dtype.kind != "O" else repr(a.tolist()).encode())
-    return h.hexdigest()[:16]
-
-
-def _item(frames, i):
-    """Frame ``i`` without decoding it: its path for a photo series."""
-    if isinstance(frames, io.ImageSeries):
-        return frames.paths[i]
-    item = frames[i]
-    return item.compute() if type(item).__module__.split(".")[0] == "dask" else item
-
-
-def _frame_print(item, content: bool) -> str:
-    """A frame's fingerprint: a photo's name, size, mtime (+ content); an array's bytes."""
-    if item is None:
-        return "missing"
-    if isinstance(item, str | Path):
-        p = Path(item)
-        try:
-            st = p.stat()
-        except OSError:
-            return f"{p.name}|unreadable"
-        out = f"{p.name}|{st.st_size}|{st.st_mtime_ns}"
-        if content:
-            out += "|" + hashlib.sha256(p.read_bytes()).hexdigest()[:16]
-        return out
-    return _array_digest(np.asarray(item))
-
-
-def _key_changes(old, new) -> list[str]:
-    """What differs between two checkpoint keys, in words."""
-    if not isinstance(old, dict):
-        return ["the folder was made by an older stereotriax (no checkpoint key)"]
-    names = {
-        "version": "the stereotriax version",
-        "n_frames": "the number of frames",
-        "chunk": "the chunk setting",
-        "split": "the split setting",
-        "tracker": "the tracker settings",
-        "grid": "the grid settings",
-        "times": "the frame times",
-    }
-    out = []
-    for k, label in names.items():
-        if old.get(k) != new[k]:
-            out.append(f"{label} ({old.get(k)!r} -> {new[k]!r})"[:300])
-    of, nf = old.get("faces") or {}, new["faces"]
-    if set(of) != set(nf):
-        out.append(f"the faces ({sorted(of)} -> {sorted(nf)})")
-    for face in sorted(set(of) & set(nf)):
-        oc, nc = of[face].get("cameras", {}), nf[face]["cameras"]
-        if set(oc) != set(nc):
-            out.append(f"the cameras of face {face!r} ({sorted(oc)} -> {sorted(nc)})")
-        out += [f"the calibration of camera {c!r}" for c in nc if c in oc and oc[c] != nc[c]]
-        if of[face].get("cell") != nf[face]["cell"]:
-            out.append(f"the cell of face {face!r}")
-    ofirst = old.get("first") or {}
-    out += [f"`first` of camera {c!r}" for c, v in new["first"].items() if ofirst.get(c) != v]
-    oframes = old.get("frames") or {}
-    for c, prints in new["frames"].items():
-        before = oframes.get(c)
-        if before == prints:
-            continue
-        if before is None or len(before) != len(prints):
-            out.append(f"the frames of camera {c!r}")
-            continue
-        # a photo that could not be read then is in no finished chunk: it may be back
-        diff = [
-            i
-            for i, (a, b) in enumerate(zip(before, prints, strict=True))
-            if a != b and not a.endswith("|unreadable")
-        ]
-        if not diff:
-            continue
-        i, k = diff[0], len(diff)
-        what = prints[i].split("|")[0] if "|" in prints[i] else "an array"
-        out.append(f"{k} frame(s) of camera {c!r}, first frame {i} ({what})")
-    return out
-
-
-def _clear_checkpoint(ckpt: Path) -> None:
-    """Remove what a run wrote to a checkpoint folder (and nothing else)."""
-    removed = 0
-    for p in ckpt.iterdir():
-        if p.is_file() and (
-            p.name == "checkpoint.json"
-            or re.fullmatch(r".+\.chunk\d+\.(nc|session\.pkl)", p.name)
-            or (p.name.startswith(".") and p.name.endswith(".part"))
-        ):
-            p.unlink()
-            removed += 1
-    log.info("checkpoint folder %s cleared (%d files)", ckpt, removed)
+        return _checkpoint.run_key(self, images, n, times, first, version=__version__)
