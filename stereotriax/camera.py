@@ -822,10 +822,8 @@ class PinholeCamera:
             )
         n = len(uv)
         free_dist = DISTORTION_MODELS[distortion]
-        names: list[str] = ["f"] if fix_aspect else ["fx", "fy"]
-        names += ["cx", "cy"] + (["skew"] if fit_skew else [])
-        names += [_DIST_NAMES[i] for i in free_dist]
-        names += ["rx", "ry", "rz", "tx", "ty", "tz"]
+        layout = (fix_aspect, fit_skew, free_dist)
+        names, x0 = _refine_start(self, *layout)
         p = len(names)
         if 2 * n <= p:
             raise CalibrationError(
@@ -833,37 +831,9 @@ class PinholeCamera:
                 f"({2 * n} residuals): add targets (at least {p // 2 + 1}) or fit fewer "
                 "parameters"
             )
-        d0 = np.zeros(5) if self.dist is None else _dist5(self.dist)
-        x0 = []
-        x0 += [0.5 * (self.fx + self.fy)] if fix_aspect else [self.fx, self.fy]
-        x0 += [self.cx, self.cy] + ([self.skew] if fit_skew else [])
-        x0 += [d0[i] for i in free_dist]
-        x0 += list(Rotation.from_matrix(self.R).as_rotvec()) + list(self.t)
-        x0 = np.asarray(x0, dtype=float)
-
-        def unpack(x):
-            i = 0
-            if fix_aspect:
-                fx = fy = x[0]
-                i = 1
-            else:
-                fx, fy = x[0], x[1]
-                i = 2
-            cx, cy = x[i], x[i + 1]
-            i += 2
-            skew = 0.0
-            if fit_skew:
-                skew = x[i]
-                i += 1
-            dist = None
-            if free_dist:
-                dist = np.zeros(5)
-                dist[list(free_dist)] = x[i : i + len(free_dist)]
-                i += len(free_dist)
-            return fx, fy, cx, cy, skew, dist, x[i : i + 3], x[i + 3 : i + 6]
 
         def residuals(x):
-            fx, fy, cx, cy, skew, dist, rv, tv = unpack(x)
+            fx, fy, cx, cy, skew, dist, rv, tv = _refine_unpack(x, *layout)
             xc = xyz @ Rotation.from_rotvec(rv).as_matrix().T + tv
             pred = _project_kernel(xc, fx, fy, cx, cy, skew, dist, behind_nan=False)
             r = (pred - uv).ravel()
@@ -881,7 +851,7 @@ class PinholeCamera:
         x = sol.x
         r = residuals(x)
         rms = float(np.sqrt(np.sum(r**2) / n))
-        fx, fy, cx, cy, skew, dist, rv, tv = unpack(x)
+        fx, fy, cx, cy, skew, dist, rv, tv = _refine_unpack(x, *layout)
         behind = 0
         if np.all(np.isfinite(x)):
             behind = int(np.sum(xyz @ Rotation.from_rotvec(rv).as_matrix()[2] + tv[2] <= 0))
@@ -904,22 +874,7 @@ class PinholeCamera:
             )  # fmt: skip
         except ValueError as exc:
             raise CalibrationError(f"refine produced an invalid camera: {exc}") from exc
-        # standard errors from the unweighted Jacobian (central differences)
-        J = np.empty((r.size, p))
-        for j in range(p):
-            h = 1e-6 * max(abs(x[j]), 1e-2)
-            xp = x.copy()
-            xm = x.copy()
-            xp[j] += h
-            xm[j] -= h
-            J[:, j] = (residuals(xp) - residuals(xm)) / (2 * h)
-        dof = r.size - p
-        s2 = float(np.sum(r**2) / dof)
-        try:
-            cov = np.linalg.inv(J.T @ J) * s2
-            se = np.sqrt(np.clip(np.diag(cov), 0, None))
-        except np.linalg.LinAlgError:
-            se = np.full(p, np.nan)
+        se = _standard_errors(residuals, x, r)
         res2 = r.reshape(n, 2)
         report = CalibrationReport(
             rms=rms,
@@ -935,6 +890,66 @@ class PinholeCamera:
         if not sol.success:
             logger.warning("refine did not converge: %s", sol.message)
         return cam, report
+
+
+def _refine_start(cam, fix_aspect, fit_skew, free_dist):
+    """Names and start values (1D array) of the parameters :meth:`PinholeCamera.refine` fits."""
+    names: list[str] = ["f"] if fix_aspect else ["fx", "fy"]
+    names += ["cx", "cy"] + (["skew"] if fit_skew else [])
+    names += [_DIST_NAMES[i] for i in free_dist]
+    names += ["rx", "ry", "rz", "tx", "ty", "tz"]
+    d0 = np.zeros(5) if cam.dist is None else _dist5(cam.dist)
+    x0 = []
+    x0 += [0.5 * (cam.fx + cam.fy)] if fix_aspect else [cam.fx, cam.fy]
+    x0 += [cam.cx, cam.cy] + ([cam.skew] if fit_skew else [])
+    x0 += [d0[i] for i in free_dist]
+    x0 += list(Rotation.from_matrix(cam.R).as_rotvec()) + list(cam.t)
+    return names, np.asarray(x0, dtype=float)
+
+
+def _refine_unpack(x, fix_aspect, fit_skew, free_dist):
+    """``fx, fy, cx, cy, skew, dist (5,) or None, rotvec (3,), t (3,)`` from ``x``."""
+    i = 0
+    if fix_aspect:
+        fx = fy = x[0]
+        i = 1
+    else:
+        fx, fy = x[0], x[1]
+        i = 2
+    cx, cy = x[i], x[i + 1]
+    i += 2
+    skew = 0.0
+    if fit_skew:
+        skew = x[i]
+        i += 1
+    dist = None
+    if free_dist:
+        dist = np.zeros(5)
+        dist[list(free_dist)] = x[i : i + len(free_dist)]
+        i += len(free_dist)
+    return fx, fy, cx, cy, skew, dist, x[i : i + 3], x[i + 3 : i + 6]
+
+
+def _standard_errors(residuals, x, r):
+    """Standard errors of ``x`` (p,) from the unweighted Jacobian (central differences).
+
+    ``residuals(x) -> (m,)``, ``r`` the residuals at ``x``; NaN when ``J^T J`` is singular.
+    """
+    p = x.size
+    J = np.empty((r.size, p))
+    for j in range(p):
+        h = 1e-6 * max(abs(x[j]), 1e-2)
+        xp = x.copy()
+        xm = x.copy()
+        xp[j] += h
+        xm[j] -= h
+        J[:, j] = (residuals(xp) - residuals(xm)) / (2 * h)
+    s2 = float(np.sum(r**2) / (r.size - p))
+    try:
+        cov = np.linalg.inv(J.T @ J) * s2
+        return np.sqrt(np.clip(np.diag(cov), 0, None))
+    except np.linalg.LinAlgError:
+        return np.full(p, np.nan)
 
 
 def _check_correspondences(uv, xyz, *, check_geometry: bool = True):

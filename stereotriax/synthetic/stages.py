@@ -339,6 +339,55 @@ def _deformation(
     return HomogeneousStrain(eps_a=ea, eps_r=er, axis=axis)
 
 
+def _log_dataset(
+    name, times, coords, load, ram, volume, cell, pore, *, apparatus, rng, height, area0, volume0
+):
+    """The loading frame's log of a stage: true values plus the apparatus' noise.
+
+    ``load`` (kN), ``ram`` (mm), ``volume`` (mm3) over ``times`` (s); ``cell`` and
+    ``pore`` (kPa) scalars or arrays over ``times``; noise drawn from ``rng`` (None:
+    none) with the apparatus' standard deviations.
+    """
+    cell = np.broadcast_to(np.asarray(cell, dtype=np.float64), times.shape).copy()
+    pore = np.broadcast_to(np.asarray(pore, dtype=np.float64), times.shape).copy()
+    log = {
+        "axial_load": load.copy(),
+        "ram_displacement": ram,
+        "volume_change": volume,
+        "cell_pressure": cell,
+        "pore_pressure": pore,
+    }
+    if rng is not None:
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator or None; got {type(rng)}")
+        sig = {
+            "axial_load": apparatus.load_noise,
+            "ram_displacement": apparatus.ram_noise,
+            "volume_change": apparatus.volume_noise,
+            "cell_pressure": apparatus.pressure_noise,
+            "pore_pressure": apparatus.pressure_noise,
+        }
+        for k in log:
+            log[k] = log[k] + rng.normal(0.0, sig[k], times.shape)
+    log_ds = xr.Dataset(
+        {k: ("time", v) for k, v in log.items()},
+        coords=coords,
+        attrs={
+            "stage": name,
+            "initial_height": height,
+            "initial_area": area0,
+            "initial_volume": volume0,
+            "bedding": apparatus.bedding,
+            "bedding_load": apparatus.bedding_load,
+            "compliance": apparatus.compliance,
+            "noise": int(rng is not None),
+            "ram_displacement_model": "eps_a*H0 + bedding*(1-exp(-max|F|/bedding_load)) "
+            "+ compliance*F",
+        },
+    )
+    return log_ds
+
+
 def _build(
     name,
     times,
@@ -370,27 +419,6 @@ def _build(
     compliance = apparatus.compliance_error(load)
     ram = eps_a * height + bedding + compliance
     volume = eps_v * volume0
-    cell = np.broadcast_to(np.asarray(cell, dtype=np.float64), times.shape).copy()
-    pore = np.broadcast_to(np.asarray(pore, dtype=np.float64), times.shape).copy()
-    log = {
-        "axial_load": load.copy(),
-        "ram_displacement": ram,
-        "volume_change": volume,
-        "cell_pressure": cell,
-        "pore_pressure": pore,
-    }
-    if rng is not None:
-        if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng must be a numpy.random.Generator or None; got {type(rng)}")
-        sig = {
-            "axial_load": apparatus.load_noise,
-            "ram_displacement": apparatus.ram_noise,
-            "volume_change": apparatus.volume_noise,
-            "cell_pressure": apparatus.pressure_noise,
-            "pore_pressure": apparatus.pressure_noise,
-        }
-        for k in log:
-            log[k] = log[k] + rng.normal(0.0, sig[k], times.shape)
     coords = {"time": ("time", times, {"long_name": "time since the stage start", "units": "s"})}
     truth = xr.Dataset(
         {
@@ -405,22 +433,10 @@ def _build(
         coords=coords,
         attrs={"stage": name, "height": height, "radius": radius},
     )
-    log_ds = xr.Dataset(
-        {k: ("time", v) for k, v in log.items()},
-        coords=coords,
-        attrs={
-            "stage": name,
-            "initial_height": height,
-            "initial_area": area0,
-            "initial_volume": volume0,
-            "bedding": apparatus.bedding,
-            "bedding_load": apparatus.bedding_load,
-            "compliance": apparatus.compliance,
-            "noise": int(rng is not None),
-            "ram_displacement_model": "eps_a*H0 + bedding*(1-exp(-max|F|/bedding_load)) "
-            "+ compliance*F",
-        },
-    )
+    log_ds = _log_dataset(
+        name, times, coords, load, ram, volume, cell, pore,
+        apparatus=apparatus, rng=rng, height=height, area0=area0, volume0=volume0,
+    )  # fmt: skip
     deformation = _deformation(
         case,
         times,
