@@ -97,7 +97,6 @@ With ``[specimen] height``, the regression axial strain uses the specimen's ends
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -105,6 +104,14 @@ from pathlib import Path
 import numpy as np
 
 from stereotriax import io
+from stereotriax._tables import (
+    _build,
+    _init_keys,
+    _need,
+    _number,
+    _positive_number,
+    check_keys,
+)
 from stereotriax.errors import ConfigurationError, StereotriaxError
 
 __all__ = [
@@ -169,67 +176,6 @@ class RunConfig:
     log: dict | None = None  # the checked [log] table, its path resolved
     report: Path | None = None
     report_frames: tuple | None = None
-
-
-def _need(table: dict, key: str, where: str, kind=None):
-    if key not in table:
-        raise ConfigurationError(f"{where} needs '{key}'")
-    value = table[key]
-    if kind is not None and not isinstance(value, kind):
-        raise ConfigurationError(
-            f"{where}.{key} must be {getattr(kind, '__name__', kind)}; got {value!r}"
-        )
-    return value
-
-
-def check_keys(table: dict, valid, where: str) -> None:
-    """Refuse keys of a configuration table that are not in ``valid``.
-
-    A misspelt key (``chekpoint``, ``clock_ofset``) must not be ignored silently: the
-    message names the table, the unknown keys and every valid one.
-
-    Parameters
-    ----------
-    table
-        The parsed TOML table.
-    valid
-        The keys the table may hold.
-    where
-        How the message names the table, e.g. ``"[output]"`` or ``"faces[0].cameras[1]"``.
-    """
-    if not isinstance(table, dict):
-        raise ConfigurationError(f"{where} must be a table; got {table!r}")
-    unknown = sorted(set(table) - set(valid))
-    if unknown:
-        raise ConfigurationError(
-            f"{where} has unknown key(s) {unknown}; valid keys are {sorted(valid)}"
-        )
-
-
-def _build(cls, options: dict, where: str):
-    try:
-        return cls(**options)
-    except TypeError as exc:
-        raise ConfigurationError(f"[{where}] has an unknown or misspelt option: {exc}") from exc
-    except ValueError as exc:
-        raise ConfigurationError(f"[{where}]: {exc}") from exc
-
-
-def _number(table: dict, key: str, where: str, *, positive=False, default=None):
-    if key not in table:
-        return default
-    value = table[key]
-    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
-        raise ConfigurationError(f"{where}.{key} must be a finite number; got {value!r}")
-    if positive and not value > 0:
-        raise ConfigurationError(f"{where}.{key} must be positive; got {value!r}")
-    return float(value)
-
-
-def _init_keys(cls) -> set:
-    if dataclasses.is_dataclass(cls):
-        return {f.name for f in dataclasses.fields(cls) if f.init}
-    return set(inspect.signature(cls.__init__).parameters) - {"self"}
 
 
 def _specimen(cfg: dict) -> dict:
@@ -416,10 +362,73 @@ def report_folder(path) -> Path | None:
     return _output(io.read_config(path), path.parent)[2]
 
 
+def _stationary(stationary) -> slice | None:
+    """``[test] stationary = [start, stop]`` as a slice of frames (None: not given)."""
+    if stationary is None:
+        return None
+    if not (
+        isinstance(stationary, list)
+        and len(stationary) == 2
+        and all(isinstance(v, int) and not isinstance(v, bool) for v in stationary)
+        and 0 <= stationary[0] < stationary[1]
+    ):
+        raise ConfigurationError(
+            f"[test] stationary must be [start, stop] frame indices with "
+            f"0 <= start < stop; got {stationary!r}"
+        )
+    return slice(int(stationary[0]), int(stationary[1]))
+
+
+def _face(f: dict, where: str, root: Path, series: dict):
+    """One ``[[faces]]`` table as a Face; its photo series go into ``series`` by camera."""
+    from stereotriax.refraction import RefractiveCell
+    from stereotriax.rig import Face
+
+    check_keys(f, _FACE_KEYS, where)
+    name = _need(f, "name", where, str)
+    calib = root / _need(f, "calibration", where, str)
+    cameras = io.load_cameras(calib)
+    info = io.load_calibration_info(calib)
+    cell = None
+    if "cell" in f:
+        check_keys(f["cell"], _init_keys(RefractiveCell), f"{where}.cell")
+        cell = _build(RefractiveCell, f["cell"], f"{where}.cell")
+    chosen, rms = {}, {}
+    for j, c in enumerate(_need(f, "cameras", where, list)):
+        cw = f"{where}.cameras[{j}]"
+        check_keys(c, _CAMERA_KEYS, cw)
+        cname = _need(c, "name", cw, str)
+        if cname not in cameras:
+            raise ConfigurationError(
+                f"{cw}: camera {cname!r} is not in {str(calib)!r} (it has {sorted(cameras)})"
+            )
+        chosen[cname] = cameras[cname]
+        if isinstance(info.get(cname), dict) and "rms_px" in info[cname]:
+            rms[cname] = info[cname]["rms_px"]
+        else:
+            log.warning(
+                "%s: %s carries no rms_px for camera %r; its stereo miss distances are "
+                "judged against a %.2g px calibration error (rig.DEFAULT_RMS_PX)",
+                cw,
+                calib.name,
+                cname,
+                _default_rms(),
+            )
+        offset = _number(c, "clock_offset", cw, default=0.0)
+        folder = root / _need(c, "images", cw, str)
+        try:
+            series[cname] = io.ImageSeries.from_folder(folder, camera=cname, clock_offset=offset)
+        except FileNotFoundError as exc:
+            raise ConfigurationError(f"{cw}.images: {exc}") from exc
+    try:
+        return Face(name=name, cameras=chosen, cell=cell, rms_px=rms)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{where}: {exc}") from exc
+
+
 def load_config(path) -> RunConfig:
     """Read and check a run configuration; every error names the key at fault."""
-    from stereotriax.refraction import RefractiveCell
-    from stereotriax.rig import Face, Test
+    from stereotriax.rig import Test
     from stereotriax.targets import TargetGrid
     from stereotriax.tracking import HybridTracker
 
@@ -440,19 +449,7 @@ def load_config(path) -> RunConfig:
     tracker = _build(HybridTracker, {"progress": True, **tracker_opts}, "tracker")
     test_opts = dict(cfg.get("test", {}))
     check_keys(test_opts, _TEST_KEYS, "[test]")
-    stationary = test_opts.pop("stationary", None)
-    if stationary is not None:
-        if not (
-            isinstance(stationary, list)
-            and len(stationary) == 2
-            and all(isinstance(v, int) and not isinstance(v, bool) for v in stationary)
-            and 0 <= stationary[0] < stationary[1]
-        ):
-            raise ConfigurationError(
-                f"[test] stationary must be [start, stop] frame indices with "
-                f"0 <= start < stop; got {stationary!r}"
-            )
-        stationary = slice(int(stationary[0]), int(stationary[1]))
+    stationary = _stationary(test_opts.pop("stationary", None))
     specimen = _specimen(cfg)
     log_spec = _log_table(cfg, root)
     if log_spec is not None and not {"height", "diameter"} <= set(specimen):
@@ -466,49 +463,7 @@ def load_config(path) -> RunConfig:
         raise ConfigurationError("the configuration needs at least one [[faces]] entry")
     faces, series = [], {}
     for i, f in enumerate(faces_cfg):
-        where = f"faces[{i}]"
-        check_keys(f, _FACE_KEYS, where)
-        name = _need(f, "name", where, str)
-        calib = root / _need(f, "calibration", where, str)
-        cameras = io.load_cameras(calib)
-        info = io.load_calibration_info(calib)
-        cell = None
-        if "cell" in f:
-            check_keys(f["cell"], _init_keys(RefractiveCell), f"{where}.cell")
-            cell = _build(RefractiveCell, f["cell"], f"{where}.cell")
-        chosen, rms = {}, {}
-        for j, c in enumerate(_need(f, "cameras", where, list)):
-            cw = f"{where}.cameras[{j}]"
-            check_keys(c, _CAMERA_KEYS, cw)
-            cname = _need(c, "name", cw, str)
-            if cname not in cameras:
-                raise ConfigurationError(
-                    f"{cw}: camera {cname!r} is not in {str(calib)!r} (it has {sorted(cameras)})"
-                )
-            chosen[cname] = cameras[cname]
-            if isinstance(info.get(cname), dict) and "rms_px" in info[cname]:
-                rms[cname] = info[cname]["rms_px"]
-            else:
-                log.warning(
-                    "%s: %s carries no rms_px for camera %r; its stereo miss distances are "
-                    "judged against a %.2g px calibration error (rig.DEFAULT_RMS_PX)",
-                    cw,
-                    calib.name,
-                    cname,
-                    _default_rms(),
-                )
-            offset = _number(c, "clock_offset", cw, default=0.0)
-            folder = root / _need(c, "images", cw, str)
-            try:
-                series[cname] = io.ImageSeries.from_folder(
-                    folder, camera=cname, clock_offset=offset
-                )
-            except FileNotFoundError as exc:
-                raise ConfigurationError(f"{cw}.images: {exc}") from exc
-        try:
-            faces.append(Face(name=name, cameras=chosen, cell=cell, rms_px=rms))
-        except (TypeError, ValueError) as exc:
-            raise ConfigurationError(f"{where}: {exc}") from exc
+        faces.append(_face(f, f"faces[{i}]", root, series))
     try:
         test = Test(
             faces,
@@ -517,9 +472,7 @@ def load_config(path) -> RunConfig:
             dot_diameter=specimen.get("dot_diameter"),
             **test_opts,
         )
-    except TypeError as exc:
-        raise ConfigurationError(f"[test]: {exc}") from exc
-    except ValueError as exc:
+    except (TypeError, ValueError) as exc:
         raise ConfigurationError(f"[test]: {exc}") from exc
     return RunConfig(
         test=test,
@@ -778,11 +731,37 @@ def _image_list(value, where: str, root: Path) -> list[Path]:
     return out
 
 
-def _positive_number(table: dict, key: str, where: str, default: float) -> float:
-    v = table.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
-        raise ConfigurationError(f"{where}.{key} must be a positive number; got {v!r}")
-    return float(v)
+def _sheet_csv(sheet: dict, root: Path):
+    """``[calibration.sheet] csv = ...``: the known coordinates, the sheet's name, its dot."""
+    from stereotriax.sheet import read_sheet_csv, sheet_csv_parameters
+
+    check_keys(sheet, {"csv"}, "[calibration.sheet] (with csv, no other key)")
+    csv_path = root / _need(sheet, "csv", "[calibration.sheet]", str)
+    known = read_sheet_csv(csv_path)
+    with open(csv_path, encoding="utf-8") as fh:
+        first = fh.readline()
+    name = first[1:].strip() if first.startswith("#") else csv_path.name
+    return known, name, sheet_csv_parameters(csv_path).get("dot_diameter_mm")
+
+
+def _cal_intrinsics(it: dict, iw: str, root: Path) -> dict:
+    """A camera's ``intrinsics`` table: its chessboard (or circles) views and pattern."""
+    check_keys(it, _CAL_INTRINSICS_KEYS, iw)
+    pattern = it.get("pattern", "chessboard")
+    if pattern not in ("chessboard", "circles", "asymmetric_circles"):
+        raise ConfigurationError(
+            f"{iw}.pattern must be 'chessboard', 'circles' or 'asymmetric_circles'; "
+            f"got {pattern!r}"
+        )
+    return {
+        "images": _image_list(_need(it, "images", iw), f"{iw}.images", root),
+        "pattern": (
+            pattern,
+            (int(_need(it, "columns", iw, int)), int(_need(it, "rows", iw, int))),
+            _positive_number(it, "spacing", iw, 25.0),
+        ),
+        "flags": tuple(it.get("flags", ("fix_aspect_ratio",))),
+    }
 
 
 def load_calibration_config(path) -> CalibrationConfig:
@@ -822,7 +801,7 @@ def load_calibration_config(path) -> CalibrationConfig:
     """
     import dataclasses
 
-    from stereotriax.sheet import CalibrationSheet, read_sheet_csv, sheet_csv_parameters
+    from stereotriax.sheet import CalibrationSheet
     from stereotriax.targets import TargetGrid
 
     path = Path(path)
@@ -855,13 +834,7 @@ def load_calibration_config(path) -> CalibrationConfig:
     sheet = _need(cal, "sheet", "[calibration]", dict)
     fields = {f.name for f in dataclasses.fields(CalibrationSheet)}
     if "csv" in sheet:
-        check_keys(sheet, {"csv"}, "[calibration.sheet] (with csv, no other key)")
-        csv_path = root / _need(sheet, "csv", "[calibration.sheet]", str)
-        known = read_sheet_csv(csv_path)
-        with open(csv_path, encoding="utf-8") as fh:
-            first = fh.readline()
-        name = first[1:].strip() if first.startswith("#") else csv_path.name
-        dot = sheet_csv_parameters(csv_path).get("dot_diameter_mm")
+        known, name, dot = _sheet_csv(sheet, root)
     else:
         check_keys(sheet, fields, "[calibration.sheet] (csv = 'sheet.csv', or these)")
         s = _build(CalibrationSheet, sheet, "calibration.sheet")
@@ -888,24 +861,7 @@ def load_calibration_config(path) -> CalibrationConfig:
             raise ConfigurationError(f"{where}.distortion must be one of {choices}; got {dist!r}")
         intr = None
         if "intrinsics" in c:
-            iw = f"{where}.intrinsics"
-            it = c["intrinsics"]
-            check_keys(it, _CAL_INTRINSICS_KEYS, iw)
-            pattern = it.get("pattern", "chessboard")
-            if pattern not in ("chessboard", "circles", "asymmetric_circles"):
-                raise ConfigurationError(
-                    f"{iw}.pattern must be 'chessboard', 'circles' or 'asymmetric_circles'; "
-                    f"got {pattern!r}"
-                )
-            intr = {
-                "images": _image_list(_need(it, "images", iw), f"{iw}.images", root),
-                "pattern": (
-                    pattern,
-                    (int(_need(it, "columns", iw, int)), int(_need(it, "rows", iw, int))),
-                    _positive_number(it, "spacing", iw, 25.0),
-                ),
-                "flags": tuple(it.get("flags", ("fix_aspect_ratio",))),
-            }
+            intr = _cal_intrinsics(c["intrinsics"], f"{where}.intrinsics", root)
         cameras[cname] = {"photos": photos, "distortion": dist, "intrinsics": intr}
     correct = cal.get("perspective_correction", True)
     if not isinstance(correct, bool):
@@ -993,3 +949,6 @@ def calibrate_config(path) -> dict:
     facts = {n: {**r.facts(), "sheet": cc.sheet_name} for n, r in results.items()}
     io.save_cameras(cc.output, {n: r.camera for n, r in results.items()}, calibration=facts)
     return {"cameras": cc.output, "report": cc.report, "results": results}
+
+
+check_keys.__module__ = __name__  # documented and imported here
