@@ -26,6 +26,7 @@ validation, cache-sized chunking, the local frames and the status flags.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -195,6 +196,35 @@ def _local_basis(axis: np.ndarray, along: int) -> np.ndarray:
     return basis
 
 
+def _cylinder_step(ox, oy, oz, dx, dy, dz, r, eta, *, from_outside: bool):
+    """One cylindrical interface of :func:`_cell_kernel`, radius ``r`` about ``e_y``.
+
+    Rays ``o + s d`` (components, as the kernel's) meet the cylinder moving inwards;
+    ``from_outside`` also requires them to start outside it (the outer surface, rays
+    from the camera; the inner one is reached from the outer hit points). ``eta`` is
+    the ratio of refractive indices before / after the interface (``eta1``, ``eta2``).
+    Returns the hit point ``(px, py, pz)``, the refracted direction ``(tx, ty, tz)``, and
+    boolean arrays ``miss`` (no hit in front) and ``tir`` (total internal reflection).
+    """
+    a = dx * dx + dz * dz
+    b = ox * dx + oz * dz
+    c = ox * ox + oz * oz - r * r
+    disc = b * b - a * c
+    hit = (disc >= 0.0) & (b < 0.0)
+    if from_outside:
+        hit = hit & (c >= 0.0)
+    s = c / (np.sqrt(disc) - b)
+    px = ox + s * dx
+    py = oy + s * dy
+    pz = oz + s * dz
+    nx = px / r
+    nz = pz / r
+    cos_i = -(nx * dx + nz * dz)
+    k = 1.0 - eta * eta * (1.0 - cos_i * cos_i)
+    coef = eta * cos_i - np.sqrt(k)
+    return px, py, pz, eta * dx + coef * nx, eta * dy, eta * dz + coef * nz, ~hit, k < 0.0
+
+
 def _cell_kernel(ox, oy, oz, dx, dy, dz, r_out, r_in, eta1, eta2):
     """Trace unit rays through a cylindrical wall, in the cell's local frame.
 
@@ -210,44 +240,13 @@ def _cell_kernel(ox, oy, oz, dx, dy, dz, r_out, r_in, eta1, eta2):
     point ``p`` on a cylinder of radius ``r`` is ``(p_x, 0, p_z) / r``, and the
     axial component is scaled by ``eta`` only (``n d_y`` is conserved).
     """
-    # outer surface, air -> wall
-    a = dx * dx + dz * dz
-    b = ox * dx + oz * dz
-    c = ox * ox + oz * oz - r_out * r_out
-    disc = b * b - a * c
-    miss = ~((disc >= 0.0) & (b < 0.0) & (c >= 0.0))
-    s = c / (np.sqrt(disc) - b)
-    p1x = ox + s * dx
-    p1y = oy + s * dy
-    p1z = oz + s * dz
-    nx = p1x / r_out
-    nz = p1z / r_out
-    cos_i = -(nx * dx + nz * dz)
-    k = 1.0 - eta1 * eta1 * (1.0 - cos_i * cos_i)
-    tir = k < 0.0
-    coef = eta1 * cos_i - np.sqrt(k)
-    ex = eta1 * dx + coef * nx
-    ey = eta1 * dy
-    ez = eta1 * dz + coef * nz
-    # inner surface, wall -> water
-    a = ex * ex + ez * ez
-    b = p1x * ex + p1z * ez
-    c = p1x * p1x + p1z * p1z - r_in * r_in
-    disc = b * b - a * c
-    miss_in = ~((disc >= 0.0) & (b < 0.0))
-    s = c / (np.sqrt(disc) - b)
-    px = p1x + s * ex
-    py = p1y + s * ey
-    pz = p1z + s * ez
-    nx = px / r_in
-    nz = pz / r_in
-    cos_i = -(nx * ex + nz * ez)
-    k = 1.0 - eta2 * eta2 * (1.0 - cos_i * cos_i)
-    tir2 = k < 0.0
-    coef = eta2 * cos_i - np.sqrt(k)
-    tx = eta2 * ex + coef * nx
-    ty = eta2 * ey
-    tz = eta2 * ez + coef * nz
+    # outer surface, air -> wall; inner surface, wall -> water
+    p1x, p1y, p1z, ex, ey, ez, miss, tir = _cylinder_step(
+        ox, oy, oz, dx, dy, dz, r_out, eta1, from_outside=True
+    )
+    px, py, pz, tx, ty, tz, miss_in, tir2 = _cylinder_step(
+        p1x, p1y, p1z, ex, ey, ez, r_in, eta2, from_outside=False
+    )
     status = np.zeros(np.shape(px), dtype=np.int8)
     status[tir2] = _TIR
     status[miss_in] = _MISSED
@@ -620,8 +619,33 @@ def _project_points(medium, camera, xyz, outside, *, tol, max_iter):
     return uv.reshape(*shape, 2), status.reshape(shape)
 
 
+class _Interface:
+    """What the cell and the window share: pixels traced, dictionaries of the fields."""
+
+    def trace_pixels(self, camera, uv) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Trace the rays of pixels into the water, ``(..., 2) -> (..., 3) x 2, (...,)``.
+
+        ``camera.rays(uv)`` (distortion removed, Eq. (5) with ``R^T``) followed by
+        :meth:`trace`; same returns.
+        """
+        return self.trace(*_camera_rays(camera, uv))
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]):
+        """Rebuild from :meth:`to_dict` output (unknown keys raise ``TypeError``)."""
+        return cls(**d)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe dictionary of the fields (inverse: :meth:`from_dict`)."""
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = list(v) if isinstance(v, tuple | list | np.ndarray) else v
+        return out
+
+
 @dataclass(frozen=True, kw_only=True)
-class RefractiveCell:
+class RefractiveCell(_Interface):
     """A cylindrical cell wall between air and water (two coaxial cylinders).
 
     Parameters
@@ -747,14 +771,6 @@ class RefractiveCell:
         """
         return _chunked_trace(self._medium, origins, directions)
 
-    def trace_pixels(self, camera, uv) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Trace the rays of pixels into the water, ``(..., 2) -> (..., 3) x 2, (...,)``.
-
-        ``camera.rays(uv)`` (distortion removed, Eq. (5) with ``R^T``) followed by
-        :meth:`trace`; same returns.
-        """
-        return self.trace(*_camera_rays(camera, uv))
-
     def project(
         self, camera, xyz, *, tol: float = 1e-6, max_iter: int = 20
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -799,35 +815,12 @@ class RefractiveCell:
                 f"the camera centre {centre.round(3).tolist()} is inside the cell's outer "
                 f"cylinder (radius {self.outer_radius} mm); move the camera or fix the cell axis"
             )
-        return _project_points(
-            self._medium,
-            camera,
-            xyz,
-            lambda X: self.radial_distance(X) >= self.inner_radius,
-            tol=tol,
-            max_iter=max_iter,
-        )
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> RefractiveCell:
-        """Rebuild a cell from :meth:`to_dict` output (unknown keys raise ``TypeError``)."""
-        return cls(**d)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-safe dictionary of the fields (inverse: :meth:`from_dict`)."""
-        return {
-            "outer_radius": self.outer_radius,
-            "inner_radius": self.inner_radius,
-            "n_air": self.n_air,
-            "n_wall": self.n_wall,
-            "n_water": self.n_water,
-            "axis_point": list(self.axis_point),
-            "axis_direction": list(self.axis_direction),
-        }
+        outside = lambda X: self.radial_distance(X) >= self.inner_radius  # noqa: E731
+        return _project_points(self._medium, camera, xyz, outside, tol=tol, max_iter=max_iter)
 
 
 @dataclass(frozen=True, kw_only=True)
-class FlatWindow:
+class FlatWindow(_Interface):
     """A planar window between air and water: air | glass (thickness) | water.
 
     Parameters
@@ -913,10 +906,6 @@ class FlatWindow:
         """
         return _chunked_trace(self._medium, origins, directions)
 
-    def trace_pixels(self, camera, uv) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``camera.rays(uv)`` then :meth:`trace`, ``(..., 2) -> (..., 3) x 2, (...,)``."""
-        return self.trace(*_camera_rays(camera, uv))
-
     def project(
         self, camera, xyz, *, tol: float = 1e-6, max_iter: int = 20
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -956,27 +945,5 @@ class FlatWindow:
                 f"the camera centre {centre.round(3).tolist()} is not on the air side of "
                 "the window; flip `normal` so that it points toward the camera"
             )
-        return _project_points(
-            self._medium,
-            camera,
-            xyz,
-            lambda X: self.depth(X) <= self.thickness,
-            tol=tol,
-            max_iter=max_iter,
-        )
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> FlatWindow:
-        """Rebuild a window from :meth:`to_dict` output (unknown keys raise ``TypeError``)."""
-        return cls(**d)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-safe dictionary of the fields (inverse: :meth:`from_dict`)."""
-        return {
-            "point": list(self.point),
-            "normal": list(self.normal),
-            "thickness": self.thickness,
-            "n_air": self.n_air,
-            "n_glass": self.n_glass,
-            "n_water": self.n_water,
-        }
+        outside = lambda X: self.depth(X) <= self.thickness  # noqa: E731
+        return _project_points(self._medium, camera, xyz, outside, tol=tol, max_iter=max_iter)

@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from stereotriax.camera import PinholeCamera
+from stereotriax.camera import PinholeCamera, _ray_directions
 from stereotriax.vocabulary import STATUS
 
 __all__ = ["Triangulation", "triangulate"]
@@ -21,11 +21,6 @@ __all__ = ["Triangulation", "triangulate"]
 logger = logging.getLogger(__name__)
 
 _FLAGS = STATUS["triangulation"]
-_OK = _FLAGS.ok
-_TOO_FEW = _FLAGS.too_few_views
-_PARALLEL = _FLAGS.parallel_rays
-_NOT_CONVERGED = _FLAGS.not_converged
-_BEHIND = _FLAGS.behind_camera
 _RAY_OK = STATUS["ray"].ok
 _CHUNK = 8192  # points per pass: keeps the working arrays in the CPU cache
 
@@ -171,15 +166,6 @@ def _max_sin_angle(d: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.sqrt(best)
 
 
-def _directions_cm(R: np.ndarray, x: np.ndarray, y: np.ndarray, out: np.ndarray) -> None:
-    """Unit world directions ``R^T [x, y, 1] / |.|`` written into ``out (3, n)``."""
-    inv = 1.0 / np.sqrt(x * x + y * y + 1.0)  # |R^T [x, y, 1]| = |[x, y, 1]|
-    xs = x * inv
-    ys = y * inv
-    for i in range(3):
-        out[i] = xs * R[0, i] + ys * R[1, i] + inv * R[2, i]
-
-
 # --- public -------------------------------------------------------------------------
 
 
@@ -306,7 +292,7 @@ def _triangulate_chunk(cameras, cells, flat, *, refine, min_angle, max_iter):
             ok[k] &= np.isfinite(x + y)
             xy[k, 0] = x
             xy[k, 1] = y
-            _directions_cm(cam.R, x, y, dirs[k])
+            _ray_directions(cam.R, x, y, dirs[k])
             origins[k] = cam.center[:, None]
         else:
             o, d, st = cl.trace_pixels(cam, flat[k])
@@ -333,25 +319,26 @@ def _triangulate_chunk(cameras, cells, flat, *, refine, min_angle, max_iter):
     else:
         X = _ray_least_squares(origins, dirs, w)
 
-    status = np.full(n, _OK, dtype=np.int8)
+    status = np.full(n, _FLAGS.ok, dtype=np.int8)
     too_few = n_views < 2
     parallel = ~too_few & (_max_sin_angle(dirs, w) < np.sin(np.deg2rad(min_angle)))
-    status[too_few] = _TOO_FEW
-    status[parallel] = _PARALLEL
-    status[(status == _OK) & ~_finite3(X, 0)] = _PARALLEL  # singular normal equations
+    status[too_few] = _FLAGS.too_few_views
+    status[parallel] = _FLAGS.parallel_rays
+    singular = (status == _FLAGS.ok) & ~_finite3(X, 0)  # singular normal equations
+    status[singular] = _FLAGS.parallel_rays
     # rays are half-lines: a point behind a camera (or before the ray's start in the
     # water) is no intersection of them, however small the miss distance
     with np.errstate(invalid="ignore"):
         ahead = np.einsum("kin,kin->kn", X[None] - origins, dirs)  # (N, n)
-    status[(status == _OK) & np.any(ok & ~(ahead > 0), axis=0)] = _BEHIND
+    status[(status == _FLAGS.ok) & np.any(ok & ~(ahead > 0), axis=0)] = _FLAGS.behind_camera
 
-    if refine and np.any(status == _OK):
-        good = status == _OK
+    if refine and np.any(status == _FLAGS.ok):
+        good = status == _FLAGS.ok
         Xr, conv = _refine_points(cameras, cells, flat, ok, X.T.copy(), good, max_iter=max_iter)
         X = np.ascontiguousarray(Xr.T)
-        status[good & ~conv] = _NOT_CONVERGED
+        status[good & ~conv] = _FLAGS.not_converged
 
-    failed = status != _OK
+    failed = status != _FLAGS.ok
     X[:, failed] = np.nan
     miss = _miss_distance(X, origins, dirs, w)
     miss[failed] = np.nan
