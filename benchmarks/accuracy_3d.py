@@ -50,17 +50,9 @@ def sheet_coordinates(sheet, face="front"):
     """{(row, col): (x, y, z)} of the sheet's dots in the face's numbering."""
     tg, lab = sheet.targets(), sheet.labels_for_face(face, half_angle=np.radians(80))
     ok = ~tg["hidden"].values
-    return {
-        (int(r), int(c)): (float(x), float(y), float(z))
-        for r, c, x, y, z in zip(
-            lab.face_row.values[ok],
-            lab.face_col.values[ok],
-            tg.x.values[ok],
-            tg.y.values[ok],
-            tg.z.values[ok],
-            strict=True,
-        )
-    }
+    rows, cols = lab.face_row.values[ok].tolist(), lab.face_col.values[ok].tolist()
+    xyz = np.stack([tg[c].values[ok] for c in "xyz"], axis=-1).tolist()
+    return {(r, c): tuple(p) for r, c, p in zip(rows, cols, xyz, strict=True)}
 
 
 def calibrations(rig, noise, rng):
@@ -89,13 +81,8 @@ def specimen_errors(rig, sets, noise, rng):
     series = render_series(rig, specimen, None, [0.0, 1.0], rng=rng, noise=noise)
     truth = series.truth
     vis = truth["visible"].values[0]
-    key = {
-        (int(r), int(c)): i
-        for i, (r, c) in enumerate(
-            zip(truth["face_row"].values[0], truth["face_col"].values[0], strict=True)
-        )
-        if vis[i]
-    }
+    rows, cols = truth["face_row"].values[0].tolist(), truth["face_col"].values[0].tolist()
+    key = {rc: i for i, rc in enumerate(zip(rows, cols, strict=True)) if vis[i]}
     grey = {
         n: [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in fr] for n, fr in series.frames.items()
     }

@@ -418,7 +418,9 @@ def calibrate_from_targets(
     Returns
     -------
     camera : PinholeCamera
+        The fitted camera.
     report : CalibrationReport
+        Of its final refinement.
 
     Raises
     ------

@@ -148,40 +148,45 @@ def _axial_strain(m, plt):
     return fig
 
 
+def _moduli_figure(m, plt, figure: str, draw):
+    """A figure of ``m.stiffness`` drawn by ``draw(ax, stiffness)``, or None without moduli."""
+    st = m.stiffness
+    if st is None or "E_sec" not in st:
+        log.info("report: no %s figure (no deviator stress: give a [log])", figure)
+        return None
+    fig, ax = plt.subplots(figsize=(6.5, 4.5), layout="constrained")
+    draw(ax, st)
+    return fig
+
+
 def _q_strain(m, plt):
     from stereotriax import plot
 
-    st = m.stiffness
-    if st is None or "E_sec" not in st:
-        log.info("report: no q-strain figure (no deviator stress: give a [log])")
-        return None
-    fig, ax = plt.subplots(figsize=(6.5, 4.5), layout="constrained")
-    for src in st["source"].values:
-        plot.stress_strain(st["eps_a"].sel(source=src), st["q"], ax=ax, label=str(src))
-    ax.set_ylabel("deviator stress increment q - q0 (kPa)")
-    ax.legend()
-    return fig
+    def draw(ax, st):
+        for src in st["source"].values:
+            plot.stress_strain(st["eps_a"].sel(source=src), st["q"], ax=ax, label=str(src))
+        ax.set_ylabel("deviator stress increment q - q0 (kPa)")
+        ax.legend()
+
+    return _moduli_figure(m, plt, "q-strain", draw)
 
 
 def _stiffness(m, plt):
-    st = m.stiffness
-    if st is None or "E_sec" not in st:
-        log.info("report: no stiffness figure (no deviator stress: give a [log])")
-        return None
-    fig, ax = plt.subplots(figsize=(6.5, 4.5), layout="constrained")
-    for k, src in enumerate(st["source"].values):
-        e = st["eps_a"].sel(source=src).values
-        E = st["E_sec"].sel(source=src).values
-        ok = np.isfinite(e) & np.isfinite(E) & (e > 0)
-        colour = f"C{k}"
-        ax.semilogx(100 * e[ok], E[ok], ".", ms=3, color=colour, alpha=0.5)
-        if m.degradation is not None and src in m.degradation["source"].values:
-            d = m.degradation.sel(source=src)
-            ax.semilogx(100 * d["eps_a"], d["E_sec"], "o-", ms=4, color=colour, label=str(src))
-    ax.set_xlabel("axial strain (%)")
-    ax.set_ylabel("secant Young's modulus E_sec (MPa)")
-    ax.legend(title="bins (lines) and frames (dots)")
-    return fig
+    def draw(ax, st):
+        for k, src in enumerate(st["source"].values):
+            e = st["eps_a"].sel(source=src).values
+            E = st["E_sec"].sel(source=src).values
+            ok = np.isfinite(e) & np.isfinite(E) & (e > 0)
+            colour = f"C{k}"
+            ax.semilogx(100 * e[ok], E[ok], ".", ms=3, color=colour, alpha=0.5)
+            if m.degradation is not None and src in m.degradation["source"].values:
+                d = m.degradation.sel(source=src)
+                ax.semilogx(100 * d["eps_a"], d["E_sec"], "o-", ms=4, color=colour, label=str(src))
+        ax.set_xlabel("axial strain (%)")
+        ax.set_ylabel("secant Young's modulus E_sec (MPa)")
+        ax.legend(title="bins (lines) and frames (dots)")
+
+    return _moduli_figure(m, plt, "stiffness", draw)
 
 
 def _precision(m, plt):

@@ -7,122 +7,29 @@ which every later part of stereotriax is measured (see issue 3).
 * :mod:`.deform` - deformations ``deformation(xyz, t) -> xyz``.
 * :mod:`.stages` - the paper's test stages from a stiffness-degradation law, with the
   matching test log, and :func:`ground_truth` (3D points over (time, face, target)).
+* :mod:`.rig`, :mod:`.noise` and ``render`` - the cameras and cell, camera noise, and
+  the ray-traced photos (:func:`render`, :func:`render_series`).
+
+Every public name of these modules (their ``__all__``) is importable from here.
 
 This package must not import matplotlib or cv2 at import time.
 """
 
-from .deform import (
-    Barrelling,
-    Composed,
-    Deformation,
-    HomogeneousStrain,
-    Identity,
-    Lubricated,
-    RigidMotion,
-    SliceBarrelling,
-    TimeSeries,
-    compose,
-    rotation_matrix,
-    undrained_radial_strain,
-)
-from .specimen import FACE_THETA, FACES, GRIDS, Specimen
+from . import deform, noise, specimen, stages
+from . import render as _render
+from . import rig as _rig
+from .deform import *  # noqa: F403
+from .noise import *  # noqa: F403
+from .render import *  # noqa: F403  (binds ``render``, the function, over the module)
+from .rig import *  # noqa: F403
+from .specimen import *  # noqa: F403
+from .stages import *  # noqa: F403
 
 __all__ = [
-    "FACES",
-    "FACE_THETA",
-    "GRIDS",
-    "Barrelling",
-    "Composed",
-    "Deformation",
-    "HomogeneousStrain",
-    "Identity",
-    "Lubricated",
-    "RigidMotion",
-    "SliceBarrelling",
-    "Specimen",
-    "TimeSeries",
-    "compose",
-    "rotation_matrix",
-    "undrained_radial_strain",
-]
-
-# --- stages (geometry/mechanics engineer) -------------------------------------------
-from .stages import (
-    CASES,
-    Apparatus,
-    Frozen,
-    ModifiedHyperbola,
-    Stage,
-    creep,
-    ground_truth,
-    isotropic,
-    masing_response,
-    monotonic_undrained,
-    paper_programme,
-    small_strain_cycles,
-)
-
-__all__ += [
-    "CASES",
-    "Apparatus",
-    "Frozen",
-    "ModifiedHyperbola",
-    "Stage",
-    "creep",
-    "ground_truth",
-    "isotropic",
-    "masing_response",
-    "monotonic_undrained",
-    "paper_programme",
-    "small_strain_cycles",
-]
-
-# --- rig / render / noise (rendering engineer) --------------------------------------
-from .noise import CameraNoise, jpeg_round_trip  # noqa: E402
-from .render import (  # noqa: E402
-    RenderedSeries,
-    RenderOptions,
-    calibration_truth,
-    image_truth,
-    render,
-    render_calibration,
-    render_series,
-    surface_hits,
-)
-from .rig import (  # noqa: E402
-    Face,
-    Rig,
-    SheetSurface,
-    StagePath,
-    calibration_sheet,
-    cell_under_pressure,
-    dummy_cylinder,
-    lame_radial_displacement,
-    paper_rig,
-    scale_camera,
-    stage_path,
-)
-
-__all__ += [
-    "CameraNoise",
-    "Face",
-    "RenderOptions",
-    "RenderedSeries",
-    "Rig",
-    "SheetSurface",
-    "StagePath",
-    "calibration_sheet",
-    "calibration_truth",
-    "cell_under_pressure",
-    "dummy_cylinder",
-    "image_truth",
-    "jpeg_round_trip",
-    "lame_radial_displacement",
-    "paper_rig",
-    "render",
-    "render_calibration",
-    "render_series",
-    "scale_camera",
-    "stage_path",
-    "surface_hits",
+    *deform.__all__,
+    *specimen.__all__,
+    *stages.__all__,
+    *noise.__all__,
+    *_render.__all__,
+    *_rig.__all__,
 ]

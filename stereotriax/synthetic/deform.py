@@ -336,7 +336,25 @@ _INTEGRALS = {
 
 
 @dataclass(frozen=True, kw_only=True)
-class Barrelling(_Axisymmetric):
+class _EndRestrained(_Axisymmetric):
+    """Shared fields and checks of the end-restrained presets (see :class:`Barrelling`)."""
+
+    eps_a: object = 0.0
+    eps_v: object = 0.0
+    height: float = 150.0
+    end_ratio: float = 0.0
+    shape: str = "sine"
+
+    def __post_init__(self):
+        check_choice("shape", self.shape, _SHAPES)
+        if not (0 <= self.end_ratio < 1):
+            raise ValueError(f"end_ratio must be in [0, 1); got {self.end_ratio!r}")
+        if self.height <= 0:
+            raise ValueError(f"height must be positive (mm); got {self.height!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Barrelling(_EndRestrained):
     """End-restrained (non-lubricated) barrelling.
 
     Uniform axial strain, ``y' = y_fixed + (y - y_fixed)(1 - eps_a)``, and a radial
@@ -367,19 +385,6 @@ class Barrelling(_Axisymmetric):
         ``w(platen) / w(mid-height)`` in [0, 1): 0 is full end restraint.
     shape : {"sine", "parabolic"}
     """
-
-    eps_a: object = 0.0
-    eps_v: object = 0.0
-    height: float = 150.0
-    end_ratio: float = 0.0
-    shape: str = "sine"
-
-    def __post_init__(self):
-        check_choice("shape", self.shape, _SHAPES)
-        if not (0 <= self.end_ratio < 1):
-            raise ValueError(f"end_ratio must be in [0, 1); got {self.end_ratio!r}")
-        if self.height <= 0:
-            raise ValueError(f"height must be positive (mm); got {self.height!r}")
 
     def _moments(self):
         _, m1, m2 = _SHAPES[self.shape]
@@ -428,7 +433,7 @@ class Barrelling(_Axisymmetric):
 
 
 @dataclass(frozen=True, kw_only=True)
-class SliceBarrelling(_Axisymmetric):
+class SliceBarrelling(_EndRestrained):
     """End-restrained barrelling with the axial strain concentrated at mid-height.
 
     The local nominal axial strain varies with the reference height and each
@@ -457,19 +462,6 @@ class SliceBarrelling(_Axisymmetric):
         ``e_a(platen) / e_a(mid-height)`` in [0, 1).
     shape : {"sine", "parabolic"}
     """
-
-    eps_a: object = 0.0
-    eps_v: object = 0.0
-    height: float = 150.0
-    end_ratio: float = 0.0
-    shape: str = "sine"
-
-    def __post_init__(self):
-        check_choice("shape", self.shape, _SHAPES)
-        if not (0 <= self.end_ratio < 1):
-            raise ValueError(f"end_ratio must be in [0, 1); got {self.end_ratio!r}")
-        if self.height <= 0:
-            raise ValueError(f"height must be positive (mm); got {self.height!r}")
 
     def _m1(self):
         return self.end_ratio + (1 - self.end_ratio) * _SHAPES[self.shape][1]

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import xarray as xr
@@ -307,15 +307,14 @@ def chain(stages: Sequence[Stage], *, name: str | None = None) -> Stage:
         offsets=tuple(offsets),
         ends=tuple(ends),
     )
-    return Stage(
+    # the first stage's geometry and apparatus, the chained series
+    return replace(
+        first,
         name=label,
         times=t,
         truth=vocabulary.annotate(truth),
         log=vocabulary.annotate(log),
         deformation=deformation,
-        height=first.height,
-        radius=first.radius,
-        apparatus=first.apparatus,
     )
 
 
@@ -383,18 +382,14 @@ def consolidation_swelling(
         "apparatus": app,
         "rng": rng,
     }
-    s2 = isotropic(
-        p_start=70.0,
-        p_end=300.0,
-        photo_interval=600.0 * photo_scale,
-        lambda_=lambda_,
-        kappa=kappa,
-        e0=e0,
-        height=height,
-        radius=radius,
-        name="(ii) compression",
-        **common,
-    )
+
+    def iso(p_start, p_end, e, name, **where):  # stages (ii) and (iv)
+        return isotropic(
+            p_start=p_start, p_end=p_end, photo_interval=600.0 * photo_scale,
+            lambda_=lambda_, kappa=kappa, e0=e, name=name, **where, **common,
+        )  # fmt: skip
+
+    s2 = iso(70.0, 300.0, e0, "(ii) compression", height=height, radius=radius)
 
     def nxt(prev: Stage):
         axis = np.asarray(getattr(prev.deformation, "axis", (0.0, 0.0)), dtype=np.float64)
@@ -417,17 +412,7 @@ def consolidation_swelling(
         **common,
     )
     e2 = e1 - (1 + e1) * float(s3.truth["eps_v"].values[-1])
-    s4 = isotropic(
-        p_start=300.0,
-        p_end=250.0,
-        photo_interval=600.0 * photo_scale,
-        lambda_=lambda_,
-        kappa=kappa,
-        e0=e2,
-        name="(iv) swelling",
-        **nxt(s3),
-        **common,
-    )
+    s4 = iso(300.0, 250.0, e2, "(iv) swelling", **nxt(s3))
     out = chain([s2, s3, s4], name=f"(ii)-(iv) consolidation, creep, swelling, Case {case}")
     out.truth.attrs["e0"] = float(e0)
     out.truth.attrs["lambda"] = float(lambda_)
