@@ -598,6 +598,32 @@ def _camera_rays(camera, uv) -> tuple[np.ndarray, np.ndarray]:
     return camera.rays(uv)
 
 
+# --- what the cell and the window share (bound in both class bodies, so documented there)
+
+
+def _trace_pixels(self, camera, uv) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Trace the rays of pixels into the water, ``(..., 2) -> (..., 3) x 2, (...,)``.
+
+    ``camera.rays(uv)`` (distortion removed, Eq. (5) with ``R^T``) followed by
+    :meth:`trace`; same returns.
+    """
+    return self.trace(*_camera_rays(camera, uv))
+
+
+def _from_dict(cls, d: dict[str, Any]):
+    """Rebuild from :meth:`to_dict` output (unknown keys raise ``TypeError``)."""
+    return cls(**d)
+
+
+def _to_dict(self) -> dict[str, Any]:
+    """JSON-safe dictionary of the fields (inverse: :meth:`from_dict`)."""
+    out = {}
+    for f in dataclasses.fields(self):
+        v = getattr(self, f.name)
+        out[f.name] = list(v) if isinstance(v, tuple | list | np.ndarray) else v
+    return out
+
+
 # --- public classes ----------------------------------------------------------------
 
 
@@ -619,33 +645,8 @@ def _project_points(medium, camera, xyz, outside, *, tol, max_iter):
     return uv.reshape(*shape, 2), status.reshape(shape)
 
 
-class _Interface:
-    """What the cell and the window share: pixels traced, dictionaries of the fields."""
-
-    def trace_pixels(self, camera, uv) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Trace the rays of pixels into the water, ``(..., 2) -> (..., 3) x 2, (...,)``.
-
-        ``camera.rays(uv)`` (distortion removed, Eq. (5) with ``R^T``) followed by
-        :meth:`trace`; same returns.
-        """
-        return self.trace(*_camera_rays(camera, uv))
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]):
-        """Rebuild from :meth:`to_dict` output (unknown keys raise ``TypeError``)."""
-        return cls(**d)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-safe dictionary of the fields (inverse: :meth:`from_dict`)."""
-        out = {}
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            out[f.name] = list(v) if isinstance(v, tuple | list | np.ndarray) else v
-        return out
-
-
 @dataclass(frozen=True, kw_only=True)
-class RefractiveCell(_Interface):
+class RefractiveCell:
     """A cylindrical cell wall between air and water (two coaxial cylinders).
 
     Parameters
@@ -687,6 +688,10 @@ class RefractiveCell(_Interface):
     n_water: float = 1.33
     axis_point: tuple[float, float, float] = (0.0, 0.0, 0.0)
     axis_direction: tuple[float, float, float] = (0.0, 1.0, 0.0)
+
+    trace_pixels = _trace_pixels
+    from_dict = classmethod(_from_dict)
+    to_dict = _to_dict
 
     def __post_init__(self) -> None:
         for name in ("outer_radius", "inner_radius"):
@@ -820,7 +825,7 @@ class RefractiveCell(_Interface):
 
 
 @dataclass(frozen=True, kw_only=True)
-class FlatWindow(_Interface):
+class FlatWindow:
     """A planar window between air and water: air | glass (thickness) | water.
 
     Parameters
@@ -855,6 +860,10 @@ class FlatWindow(_Interface):
     n_air: float = 1.00
     n_glass: float = 1.49
     n_water: float = 1.33
+
+    trace_pixels = _trace_pixels
+    from_dict = classmethod(_from_dict)
+    to_dict = _to_dict
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "point", _check_vector("point", self.point, unit=False))
