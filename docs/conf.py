@@ -60,6 +60,13 @@ os.environ.setdefault("STEREOTRIAX_FAST", "1")
 # The API stubs are regenerated on every build, so that none outlives its object.
 shutil.rmtree(_here / "generated", ignore_errors=True)
 
+# The architecture picture (docs/architecture.md) is drawn from the code's imports on
+# every build, so that it cannot go stale.
+if (_here / "draw_architecture.py").exists():
+    from draw_architecture import draw as _draw_architecture
+
+    _draw_architecture(_here / "architecture.svg")
+
 project = "stereotriax"
 author = "stereotriax developers"
 copyright = "2026, stereotriax developers"
