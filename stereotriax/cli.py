@@ -8,10 +8,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
-from pathlib import Path
 
 from stereotriax._version import __version__
 from stereotriax.errors import StereotriaxError
@@ -20,7 +18,7 @@ __all__ = ["build_parser", "main"]
 
 
 def _print_demo(summary: dict) -> None:
-    p = summary["precision_relative_mm"]
+    p = summary["precision"]
     print(
         f"stereotriax {__version__} demo: front face, stereo pair {summary['cameras']}, "
         f"through the water-filled cell, scale {summary['scale']}"
@@ -44,8 +42,22 @@ def _print_demo(summary: dict) -> None:
         "  axial strain error vs truth, largest over all frames: "
         f"{summary['axial_strain_max_abs_error']:.2e}"
     )
-    print("  precision, relative displacement of stationary targets (1 sd per frame):")
-    print(f"    x {p['x'] * 1e3:.2f} um   y {p['y'] * 1e3:.2f} um   z {p['z'] * 1e3:.2f} um")
+    print(
+        "  precision of stationary targets (1 sd per frame), displacements relative to "
+        f"{p['reference_is']}, the better of the two references:"
+    )
+    um = p["mm"]
+    print(f"    x {um['x'] * 1e3:.2f} um   y {um['y'] * 1e3:.2f} um   z {um['z'] * 1e3:.2f} um")
+    other = "drift" if p["reference"] == "relative" else "relative"
+    o = p[f"{other}_mm"]
+    print(
+        f"    (against the {other} reference: x {o['x'] * 1e3:.2f}  y {o['y'] * 1e3:.2f}  "
+        f"z {o['z'] * 1e3:.2f} um)"
+    )
+    print(
+        "  element axial strain noise on the rest frames (1 sd, stated on the figure): "
+        f"{summary['element_eps_a_noise'] * 100:.4f} %"
+    )
     st = summary["stiffness"]
     big = st["max_abs_error_percent_from_0.2%"]
     print(
@@ -62,15 +74,17 @@ def _print_demo(summary: dict) -> None:
         f"run {sec['run']} s, total {sec['total']} s"
     )
     out = summary["out_dir"]
-    print(f"  wrote {out}/results.nc, {out}/demo.png, {out}/summary.json")
+    print(
+        f"  wrote {len(summary['files'])} files in {out}/ (listed in summary.json), among them "
+        "results.nc, demo.png, summary.json"
+    )
 
 
 def _demo(args) -> int:
     from stereotriax.demo import DemoSettings, run_demo
 
     settings = DemoSettings.quick() if args.quick else DemoSettings()
-    summary = run_demo(args.out, settings=settings)
-    Path(args.out, "summary.json").write_text(json.dumps(summary, indent=2))
+    summary = run_demo(args.out, settings=settings)  # writes summary.json too
     _print_demo(summary)
     return 0
 

@@ -41,7 +41,16 @@ import xarray as xr
 
 from stereotriax import io
 
-__all__ = ["DemoSettings", "make_project", "run_demo", "specimen_and_log_sections"]
+__all__ = [
+    "DemoSettings",
+    "make_project",
+    "measure_project",
+    "run_demo",
+    "specimen_and_log_sections",
+    "write_calibration",
+    "write_test",
+    "written_files",
+]
 
 log = logging.getLogger(__name__)
 
@@ -129,30 +138,28 @@ def _delayed(deformation, delay: float):
 # --- the project folder -------------------------------------------------------------
 
 
-def _calibrate_toml(sheet) -> str:
+def _calibrate_toml(sheet, cameras=("front_left", "front_right"), sfx: str = "") -> str:
+    blocks = "".join(
+        f'\n[[calibration.cameras]]\nname = "{n}"\nphotos = ["calibration{sfx}/{n}"]'
+        + ("   # files, folders or glob patterns\n" if i == 0 else "\n")
+        for i, n in enumerate(cameras)
+    )
     return f"""# stereotriax calibrate calibrate.toml
 # Calibrates each camera from its photo(s) of the calibration sheet wrapped on the cell
-# and writes cameras.json (read by test.toml) and the report folder calibration-report/.
+# and writes cameras{sfx}.json (read by test.toml) and the report folder
+# calibration-report{sfx}/.
 
 [calibration]
-output = "cameras.json"          # the cameras file `stereotriax run` reads
-report = "calibration-report"    # RMS, worst residuals, residual figures, camera centres
+output = "cameras{sfx}.json"          # the cameras file `stereotriax run` reads
+report = "calibration-report{sfx}"    # RMS, worst residuals, residual figures, camera centres
 cell_outer_radius = {sheet.outer_radius:g}          # mm: every camera must stand outside the cell
 rms_threshold = 0.3              # px: refuse a camera whose reprojection RMS is larger
 distortion = "none"              # "none", "k1", "k1k2" or "brown"
 perspective_correction = true    # dots' image centroids corrected for perspective
 
 [calibration.sheet]
-csv = "sheet/sheet.csv"          # written by `stereotriax sheet` with the printed sheet
-
-[[calibration.cameras]]
-name = "front_left"
-photos = ["calibration/front_left"]   # files, folders or glob patterns
-
-[[calibration.cameras]]
-name = "front_right"
-photos = ["calibration/front_right"]
-"""
+csv = "sheet{sfx}/sheet.csv"          # written by `stereotriax sheet` with the printed sheet
+{blocks}"""
 
 
 def specimen_and_log_sections() -> str:
@@ -176,8 +183,36 @@ time_offset = 0.0              # s added to the log's clock to put it on the pho
 """
 
 
-def _test_toml(n_stationary: int) -> str:
+def _face_tables(faces, R, r) -> str:
+    text = ""
+    for face, cams in faces.items():
+        sfx = "" if len(faces) == 1 else f"-{face}"
+        text += f"""
+[[faces]]
+name = "{face}"
+calibration = "cameras{sfx}.json"
+# the nominal cell (acrylic 1.49, water 1.33 by default)
+cell = {{ outer_radius = {R:g}, inner_radius = {r:g} }}
+"""
+        for c in cams:
+            text += f"""
+[[faces.cameras]]
+name = "{c}"
+images = "photos/{c}"
+"""
+    return text
+
+
+def _test_toml(
+    n_stationary: int, *, faces=None, layout: str = "square", specimen_and_log: bool | None = None
+) -> str:
     R, r = NOMINAL_CELL["outer_radius"], NOMINAL_CELL["inner_radius"]
+    faces = faces or {"front": ("front_left", "front_right")}
+    stationary = (
+        f"stationary = [0, {n_stationary}]        # photos at rest before loading: precision"
+    )
+    if not n_stationary:
+        stationary = "# no photos at rest before loading: no precision"
     text = f"""# stereotriax run test.toml
 # Measures the test photographs with the cameras calibrated by calibrate.toml.
 
@@ -185,7 +220,7 @@ def _test_toml(n_stationary: int) -> str:
 path = "results.nc"
 
 [grid]                        # the dots on the membrane
-layout = "square"
+layout = "{layout}"
 row_colour = "red"
 column_colour = "green"
 
@@ -194,24 +229,11 @@ method = "icgn"               # inverse compositional Gauss-Newton correlation
 order = 5                     # quintic B-splines: half the sub-pixel bias of cubic
 
 [test]
-stationary = [0, {n_stationary}]        # photos at rest before loading: precision
+{stationary}
 chunk = 25
-
-[[faces]]
-name = "front"
-calibration = "cameras.json"
-# the nominal cell (acrylic 1.49, water 1.33 by default)
-cell = {{ outer_radius = {R:g}, inner_radius = {r:g} }}
-
-[[faces.cameras]]
-name = "front_left"
-images = "photos/front_left"
-
-[[faces.cameras]]
-name = "front_right"
-images = "photos/front_right"
 """
-    if WRITE_SPECIMEN_AND_LOG:
+    text += _face_tables(faces, R, r)
+    if WRITE_SPECIMEN_AND_LOG if specimen_and_log is None else specimen_and_log:
         text += specimen_and_log_sections()
     return text
 
@@ -248,6 +270,115 @@ class _Truth:
     eps_a: np.ndarray  # true global axial strain at every photo
 
 
+def _face_files(rig) -> dict[str, str]:
+    """Suffix of each face's calibration files: none for one face, ``-<face>`` for more."""
+    names = [f.name for f in rig.faces]
+    return {n: ("" if len(names) == 1 else f"-{n}") for n in names}
+
+
+def write_calibration(out_dir, rig, *, rng: np.random.Generator, noise=None) -> list[Path]:
+    """Write the calibration sheet, its photos and ``calibrate.toml`` for each face of a rig.
+
+    The sheet is :class:`~stereotriax.sheet.CalibrationSheet` for the nominal cell,
+    wrapped on the cell facing the face (reference column at the mean direction of
+    the face's cameras) and photographed by the face's cameras (rendered in air). One
+    face: ``sheet/``, ``calibration/<camera>/``, ``calibrate.toml`` (writing
+    ``cameras.json``); several: the same names suffixed ``-<face>``, as a user who
+    wraps the sheet on each face in turn would keep them.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The ``calibrate*.toml`` files written, one per face.
+    """
+    from stereotriax.sheet import CalibrationSheet
+    from stereotriax.synthetic.render import _sub_rig, render_calibration
+    from stereotriax.synthetic.rig import calibration_sheet
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for face, sfx in _face_files(rig).items():
+        cams = rig.face(face).camera_names
+        c = np.mean([rig.cameras[n].center for n in cams], axis=0)
+        sheet = CalibrationSheet(
+            outer_radius=NOMINAL_CELL["outer_radius"], reference_angle=math.atan2(c[0], c[2])
+        )
+        sheet.write(out / f"sheet{sfx}")
+        render_calibration(
+            _sub_rig(rig, cams),
+            calibration_sheet(sheet=sheet),
+            rng=rng,
+            noise=noise,
+            out_dir=out / f"calibration{sfx}",
+        )
+        written.append(out / f"calibrate{sfx}.toml")
+        written[-1].write_text(_calibrate_toml(sheet, cams, sfx))
+    return written
+
+
+def write_test(
+    out_dir,
+    rig,
+    specimen,
+    stage,
+    times,
+    *,
+    rng: np.random.Generator,
+    noise=None,
+    delay: float = 0.0,
+    n_stationary: int = 0,
+    layout: str = "square",
+) -> Path:
+    """Write a test's ``photos/<camera>/``, ``log.csv`` and ``test.toml``.
+
+    Parameters
+    ----------
+    out_dir
+        The project folder.
+    rig, specimen
+        The synthetic cameras and cell, and specimen; every face of ``rig`` becomes a
+        ``[[faces]]`` table of ``test.toml`` (with the nominal cell).
+    stage
+        A synthetic stage (:mod:`stereotriax.synthetic.stages`): its deformation is
+        photographed, its log is written at the photo times.
+    times : array_like
+        Photo times (s). The stage starts ``delay`` seconds after ``times == 0``; the
+        specimen is at rest before.
+    rng, noise
+        Random generator and camera noise of the photos.
+    n_stationary
+        The first photos, at rest, that ``test.toml`` names ``stationary`` (0: none).
+    layout
+        The membrane's dot grid, ``"square"`` or ``"staggered"``.
+
+    Returns
+    -------
+    pathlib.Path
+        The ``test.toml`` written.
+    """
+    from stereotriax.synthetic.render import DEFAULT_START, render_series
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    times = np.asarray(times, float)
+    deformation = _delayed(stage.deformation, delay) if delay else stage.deformation
+    render_series(
+        rig,
+        specimen,
+        deformation,
+        times,
+        rng=rng,
+        noise=noise,
+        out_dir=out / "photos",
+        start=DEFAULT_START,
+    )
+    _write_log(out / "log.csv", stage, times, delay, DEFAULT_START)
+    faces = {f.name: f.camera_names for f in rig.faces}
+    (out / "test.toml").write_text(_test_toml(n_stationary, faces=faces, layout=layout))
+    return out / "test.toml"
+
+
 def make_project(out_dir, *, settings: DemoSettings | None = None):
     """Write the demo's project folder (see the module docstring).
 
@@ -257,24 +388,14 @@ def make_project(out_dir, *, settings: DemoSettings | None = None):
         The synthetic truth (cameras, stage, law), for scoring only.
     """
     from stereotriax import synthetic
-    from stereotriax.sheet import CalibrationSheet
     from stereotriax.synthetic.noise import CameraNoise
-    from stereotriax.synthetic.render import DEFAULT_START, render_calibration, render_series
-    from stereotriax.synthetic.rig import calibration_sheet, paper_rig
+    from stereotriax.synthetic.rig import paper_rig
 
     s = settings or DemoSettings()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(s.seed)
     rig = paper_rig(scale=s.scale, faces=("front",))
     noise = CameraNoise()
-
-    sheet = CalibrationSheet(outer_radius=NOMINAL_CELL["outer_radius"])
-    sheet.write(out / "sheet")
-    render_calibration(
-        rig, calibration_sheet(sheet=sheet), rng=rng, noise=noise, out_dir=out / "calibration"
-    )
-
+    write_calibration(out_dir, rig, rng=rng, noise=noise)
     specimen = synthetic.Specimen()
     law = synthetic.ModifiedHyperbola.kasaoka()
     stage = synthetic.monotonic_undrained(
@@ -288,21 +409,46 @@ def make_project(out_dir, *, settings: DemoSettings | None = None):
     times = np.concatenate(
         [np.arange(s.n_stationary) * s.stationary_interval, delay + stage.times]
     )
-    render_series(
+    write_test(
+        out_dir,
         rig,
         specimen,
-        _delayed(stage.deformation, delay),
+        stage,
         times,
         rng=rng,
         noise=noise,
-        out_dir=out / "photos",
-        start=DEFAULT_START,
+        delay=delay,
+        n_stationary=s.n_stationary,
     )
-    _write_log(out / "log.csv", stage, times, delay, DEFAULT_START)
-    (out / "calibrate.toml").write_text(_calibrate_toml(sheet))
-    (out / "test.toml").write_text(_test_toml(s.n_stationary))
     eps_true = np.interp(np.clip(times - delay, 0, None), stage.times, stage.truth["eps_a"].values)
     return _Truth(rig=rig, stage=stage, law=law, times=times, delay=delay, eps_a=eps_true)
+
+
+def measure_project(out_dir) -> tuple[dict, Path]:
+    """Calibrate and measure a project folder as ``stereotriax calibrate`` and ``run`` do.
+
+    Returns
+    -------
+    calibration : dict
+        Per ``calibrate*.toml`` (by stem), what
+        :func:`stereotriax.config.calibrate_config` returned (``cameras``: the cameras
+        file, ...).
+    results : pathlib.Path
+        The results file :func:`stereotriax.config.run_config` wrote.
+    """
+    from stereotriax.config import calibrate_config, run_config
+
+    out = Path(out_dir)
+    cal = {}
+    for path in sorted(out.glob("calibrate*.toml")):
+        cal[path.stem] = calibrate_config(path)
+    return cal, run_config(out / "test.toml", progress=False)
+
+
+def written_files(out_dir) -> list[str]:
+    """Every file under the project folder, relative to it, sorted (POSIX paths)."""
+    out = Path(out_dir)
+    return sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
 
 
 # --- measuring it as a user would ---------------------------------------------------
@@ -352,6 +498,35 @@ def _cell_difference(rig_cell) -> list[str]:
     return out
 
 
+def stationary_strain_noise(strains: xr.Dataset, n_stationary: int, variable="eps_a") -> float:
+    """One element's strain noise: RMS over elements of its scatter on the rest frames.
+
+    Returns
+    -------
+    float
+        ``sqrt(mean over elements of var over the first n_stationary frames)`` of
+        ``variable`` (a fraction; ``ddof=1``), NaN with fewer than two rest frames.
+    """
+    if n_stationary < 2:
+        return math.nan
+    still = strains[variable].isel(time=slice(0, n_stationary))
+    return float(np.sqrt(still.var("time", ddof=1).mean(skipna=True)))
+
+
+def _precision(m) -> dict:
+    """The stationary scatter against the better of the two references (and both)."""
+    prec = m.precision.sel(window=1)
+    better = str(m.precision.attrs.get("better_reference", "relative"))
+    both = {r: {a: float(prec[f"mean_sd_{a}"].sel(reference=r).mean()) for a in "xyz"}
+            for r in ("relative", "drift")}  # fmt: skip
+    words = {
+        "relative": f"the single plain reference dot ({m.precision.attrs['reference_target']})",
+        "drift": f"the face's rigid motion ({m.precision.attrs['drift_reference']})",
+    }
+    return {"reference": better, "reference_is": words[better], "mm": both[better],
+            "relative_mm": both["relative"], "drift_mm": both["drift"]}  # fmt: skip
+
+
 def run_demo(out_dir="stereotriax-demo", *, settings: DemoSettings | None = None) -> dict:
     """Write the demo project, calibrate and measure it as a user would, score it.
 
@@ -365,11 +540,15 @@ def run_demo(out_dir="stereotriax-demo", *, settings: DemoSettings | None = None
     Returns
     -------
     dict
-        The summary: calibration error of each camera centre (mm), axial strain
-        error, stiffness error (per cent, at 0.2 % strain and above and over all
-        frames above 0.01 %), precision of stationary targets (mm), counts, timings
-        and the files written.
+        The summary, also written to ``summary.json`` in the project: calibration
+        error of each camera centre (mm), axial strain error, stiffness error (per
+        cent, at 0.2 % strain and above and over all frames above 0.01 %), precision
+        of stationary targets (mm, against the better of the two references of
+        :func:`stereotriax.assess.precision`, saying which), the element strain noise,
+        counts, timings and every file the demo wrote.
     """
+    import json
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -404,10 +583,7 @@ def run_demo(out_dir="stereotriax-demo", *, settings: DemoSettings | None = None
         }
         for n in cams
     }
-    eps_img = curve["eps_a"].values
-    E_img = curve["E_sec"].values
-    eps_true = truth.eps_a
-    strain_err = eps_img - eps_true
+    eps_img, E_img, eps_true = curve["eps_a"].values, curve["E_sec"].values, truth.eps_a
     loaded = eps_true > 1e-4  # above 0.01 %: resolution is not the question there
     big = eps_true >= 2e-3
     # the run's secant stiffness (q from the log, local strain) against the law's at
@@ -421,25 +597,24 @@ def run_demo(out_dir="stereotriax-demo", *, settings: DemoSettings | None = None
         "median_abs_error_percent_above_0.01%": float(np.median(np.abs(err[loaded]))),
         "max_abs_error_percent_above_0.01%": float(np.max(np.abs(err[loaded]))),
     }
-    prec = m.precision.sel(reference="relative", window=1)
-    precision = {a: float(prec[f"mean_sd_{a}"].mean()) for a in "xyz"}
+    noise = stationary_strain_noise(m.strains, s.n_stationary)
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), layout="constrained")
-    plot.strain_map(m.strains, "eps_a", ax=axes[0], radius=37.5)
+    minutes = (truth.times[-1] - truth.delay) / 60.0
+    plot.strain_map(
+        m.strains, "eps_a", face="front", ax=axes[0], radius=37.5, centre="mean", noise=noise,
+        title=f"front face, undrained loading, t = {minutes:.0f} min\n"
+        f"axial strain (face mean {100 * eps_img[-1]:.2f} %)",
+    )  # fmt: skip
     ok = np.isfinite(E_img) & (eps_img > 1e-5)
     e = np.logspace(-5, math.log10(s.monotonic_max), 60)
     plot.degradation_curve(
-        eps_img[ok],
-        curve["E_sec"].values[ok],
-        ax=axes[1],
-        label="images",
-        truth=(e, truth.law.secant(e)),
+        eps_img[ok], E_img[ok], ax=axes[1], label="images", truth=(e, truth.law.secant(e))
     )
     fig.savefig(out / "demo.png", dpi=110)
     plt.close(fig)
 
-    differs = _cell_difference(truth.rig.cell)
-    return {
+    summary = {
         "out_dir": str(out),
         "cameras": list(cams),
         "scale": s.scale,
@@ -447,10 +622,11 @@ def run_demo(out_dir="stereotriax-demo", *, settings: DemoSettings | None = None
         "calibration": calib,
         "cell": {
             "nominal": dict(NOMINAL_CELL),
-            "rendered_differs": differs,
+            "rendered_differs": _cell_difference(truth.rig.cell),
         },
-        "axial_strain_max_abs_error": float(np.max(np.abs(strain_err))),
-        "precision_relative_mm": precision,
+        "axial_strain_max_abs_error": float(np.max(np.abs(eps_img - eps_true))),
+        "precision": _precision(m),
+        "element_eps_a_noise": noise,
         "stiffness": stiff,
         "seconds": {
             "project": round(t_project, 1),
@@ -458,16 +634,7 @@ def run_demo(out_dir="stereotriax-demo", *, settings: DemoSettings | None = None
             "run": round(t_run, 1),
             "total": round(_time.perf_counter() - clock, 1),
         },
-        "files": [
-            "sheet/sheet.pdf",
-            "sheet/sheet.svg",
-            "sheet/sheet.csv",
-            "calibrate.toml",
-            "test.toml",
-            "log.csv",
-            "cameras.json",
-            "calibration-report/",
-            "results.nc",
-            "demo.png",
-        ],
     }
+    summary["files"] = sorted({*written_files(out), "summary.json"})
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary

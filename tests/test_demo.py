@@ -37,11 +37,36 @@ def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch):
     st = summary["stiffness"]
     assert st["max_strain_percent"] >= 0.2
     assert st["max_abs_error_percent_from_0.2%"] < 0.5, st
-    assert max(summary["precision_relative_mm"].values()) < 0.005
+    # precision against the better of assess.precision's two references, named
+    prec = summary["precision"]
+    assert prec["reference"] in ("relative", "drift")
+    assert prec["mm"] == prec[f"{prec['reference']}_mm"]
+    other = prec["drift_mm" if prec["reference"] == "relative" else "relative_mm"]
+    assert sum(prec["mm"].values()) <= sum(other.values())
+    assert max(prec["mm"].values()) < 0.005
+    # the element strain noise stated on the figure: finite, far below the 0.4 % strain
+    assert 0 < summary["element_eps_a_noise"] < 2e-4
     assert summary["cell"]["rendered_differs"] == []
-    # the project a user would have
-    for f in summary["files"]:
-        assert (tmp_path / f).exists(), f
+    # the project a user would have; summary.json lists every file the demo wrote
+    on_disk = sorted(
+        p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*") if p.is_file()
+    )
+    assert summary["files"] == on_disk
+    assert json.loads((tmp_path / "summary.json").read_text()) == summary
+    for f in (
+        "sheet/sheet.pdf",
+        "calibrate.toml",
+        "test.toml",
+        "log.csv",
+        "cameras.json",
+        "results.nc",
+        "demo.png",
+        "summary.json",
+        "calibration-report/summary.json",
+    ):
+        assert f in summary["files"], f
+    n_photos = sum(f.startswith("photos/") for f in summary["files"])
+    assert n_photos == 2 * summary["stiffness"]["frames"]
     assert "front_left" in io.load_calibration_info(tmp_path / "cameras.json")
     head = (tmp_path / "log.csv").read_text().splitlines()[0].split(",")
     assert head == ["datetime", "load_kN", "cell_kPa", "pore_kPa", "ext_disp_mm", "dV_mm3"]
