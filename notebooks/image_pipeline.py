@@ -4,11 +4,12 @@
 times given, exactly as ``stereotriax demo`` writes its own (`stereotriax.demo`:
 the calibration sheet and its photos, the photo folders with EXIF times, the test log,
 ``calibrate.toml`` and ``test.toml`` with the nominal cell), then measures it only
-through the commands' code paths: `stereotriax.config.calibrate_config` (cameras
-calibrated from the rendered sheet photos) and `stereotriax.config.run_config`
-(detection, tracking, triangulation through the nominal cell, strains, and with the
-test log the global strains and stiffness). No true camera, cell or point enters the
-measurement; the synthetic truth only scores it, in the notebooks.
+through the commands' code paths, in a process of its own:
+`stereotriax.config.calibrate_config` (cameras calibrated from the rendered sheet
+photos) and `stereotriax.config.run_config` (detection, tracking, triangulation
+through the nominal cell, strains, and with the test log the global strains and
+stiffness). No true camera, cell or point enters the measurement; the synthetic truth
+only scores it, in the notebooks.
 
 The project is kept in ``_cache/<key>/`` beside this file, keyed by its arguments, so
 that re-running a notebook reuses it.
@@ -16,12 +17,13 @@ that re-running a notebook reuses it.
 
 import hashlib
 import json
+import pickle
 import shutil
+import subprocess
+import sys
 import time
 from pathlib import Path
 
-import matplotlib
-import matplotlib.pyplot as plt
 import numpy as np
 
 from stereotriax import demo, io
@@ -69,10 +71,14 @@ def measure_stage(
     layout = layout or specimen.grid
     # the key: what is photographed (the stage's true strains and log at the photo
     # times), how, and by whom
-    content = [np.interp(times, stage.times, stage.truth[v].values).round(12).tolist()
-               for v in ("eps_a", "eps_r")]
-    content += [np.interp(times, stage.times, stage.log[v].values).round(9).tolist()
-                for v in stage.log.data_vars]
+    content = [
+        np.interp(times, stage.times, stage.truth[v].values).round(12).tolist()
+        for v in ("eps_a", "eps_r")
+    ]
+    content += [
+        np.interp(times, stage.times, stage.log[v].values).round(9).tolist()
+        for v in stage.log.data_vars
+    ]
     spec = json.dumps(
         [VERSION, name, str(stage.name), times.round(6).tolist(), content, list(faces), scale,
          seed, layout, repr(specimen)]
@@ -83,30 +89,18 @@ def measure_stage(
     if not done.exists():
         if folder.exists():
             shutil.rmtree(folder)
-        rng = np.random.default_rng(seed)
-        rig = paper_rig(scale=scale, faces=tuple(faces))
-        noise = CameraNoise()
-        t0 = time.perf_counter()
-        demo.write_calibration(folder, rig, rng=rng, noise=noise)
-        demo.write_test(folder, rig, specimen, stage, times, rng=rng, noise=noise, layout=layout)
-        t1 = time.perf_counter()
-        # `stereotriax run` draws its report figures with the Agg backend, which it selects:
-        # give the notebook its own backend back (inline figures)
-        backend = matplotlib.get_backend()
-        try:
-            cal, _ = demo.measure_project(folder)
-        finally:
-            plt.switch_backend(backend)
-        t2 = time.perf_counter()
-        info = {}
-        for c in cal.values():
-            for cam, i in io.load_calibration_info(c["cameras"]).items():
-                info[cam] = {"rms_px": float(i["rms_px"]), "n_points": int(i["n_points"])}
-        record = {
-            "seconds": {"write": round(t1 - t0, 1), "measure": round(t2 - t1, 1)},
-            "calibration": info,
-        }
-        done.write_text(json.dumps(record, default=str))
+        folder.mkdir(parents=True)
+        job = folder / "job.pkl"
+        job.write_bytes(pickle.dumps((stage, times, specimen, tuple(faces), scale, seed, layout)))
+        # in a process of its own, as a user runs the commands (writing the sheet's PDF
+        # and `stereotriax run`'s report figures select matplotlib's Agg backend, which
+        # would end the notebook's inline figures)
+        script = (
+            f"import sys; sys.path.insert(0, {str(Path(__file__).resolve().parent)!r}); "
+            "import image_pipeline; image_pipeline._write_and_measure(sys.argv[1])"
+        )
+        subprocess.run([sys.executable, "-c", script, str(folder)], check=True)
+        job.unlink()
     record = json.loads(done.read_text())
     return {
         "measurement": Measurement.open(folder / "results.nc"),
@@ -116,3 +110,29 @@ def measure_stage(
         "seconds": record["seconds"],
         "calibration": record["calibration"],
     }
+
+
+def _write_and_measure(folder):
+    """Write the project of ``folder/job.pkl`` and measure it (run in a subprocess)."""
+    folder = Path(folder)
+    stage, times, specimen, faces, scale, seed, layout = pickle.loads(
+        (folder / "job.pkl").read_bytes()
+    )
+    rng = np.random.default_rng(seed)
+    rig = paper_rig(scale=scale, faces=faces)
+    noise = CameraNoise()
+    t0 = time.perf_counter()
+    demo.write_calibration(folder, rig, rng=rng, noise=noise)
+    demo.write_test(folder, rig, specimen, stage, times, rng=rng, noise=noise, layout=layout)
+    t1 = time.perf_counter()
+    demo.measure_project(folder)
+    t2 = time.perf_counter()
+    info = {}
+    for cameras in sorted(folder.glob("cameras*.json")):
+        for cam, i in io.load_calibration_info(cameras).items():
+            info[cam] = {"rms_px": float(i["rms_px"]), "n_points": int(i["n_points"])}
+    record = {
+        "seconds": {"write": round(t1 - t0, 1), "measure": round(t2 - t1, 1)},
+        "calibration": info,
+    }
+    (folder / "done.json").write_text(json.dumps(record))
