@@ -124,6 +124,8 @@ def check_05_cell_wall(h):
 
 
 def check_06_consolidation_swelling(h):
+    # from rendered photos measured by sheet -> calibrate -> run (Front + Rear), except
+    # eps_v from the log
     for case in ("NL", "L"):
         # per cent strain: image-based averages against the truth on the observed surface
         assert within(
@@ -154,6 +156,9 @@ def check_06_consolidation_swelling(h):
 
 
 def check_07_small_strain_cycles(h):
+    # E_H and nu_H at 250 kPa from rendered photos of cycle 2 measured by sheet ->
+    # calibrate -> run (measured +2.5 % and +3.9 % against the truth); the others
+    # library API on ground truth + noise (no images)
     for case in ("NL", "L"):
         for p in (70, 250):
             # Table 3 over H: the library against the truth to 10 %
@@ -173,6 +178,7 @@ def check_07_small_strain_cycles(h):
 
 
 def check_08_large_strain(h):
+    # every number from rendered photos measured by sheet -> calibrate -> run (Front + Rear)
     for case in ("NL", "L"):
         for key in ("eps_a_FR", "eps_theta_FR", "eps_r_FR_fitted_axis"):
             # per cent at 15 %: against the truth on the observed surface to 0.1 %
@@ -202,6 +208,14 @@ def check_09_stiffness_degradation(h):
             assert within(h[f"{case}_{tag}_E001_over_E0"], 0.9, 0.06)
         # resolved from below the paper's 0.005 % over the whole height
         assert h[f"{case}_H_resolved_from_percent"] < 0.005
+        # the monotonic branch from rendered photos (Front face, sheet -> calibrate -> run):
+        # secant modulus against the truth at the same photographs to 8 % from 0.01 %
+        # strain up (measured 4.7 % at 0.01 %, below 1.4 % from 0.05 %), and E(0.01 %)
+        # over the apparent E0 against the truth to 0.05 and the paper's 0.9 to 0.06
+        assert h[f"{case}_H_images_E_sec_max_abs_error_percent"] < 8.0
+        ratio = h[f"{case}_H_images_E001_over_truth_E0"]
+        assert within(ratio, h[f"{case}_H_images_E001_truth_over_truth_E0"], 0.05)
+        assert within(ratio, 0.9, 0.06)
 
 
 CHECKS = {
