@@ -1,8 +1,12 @@
 """The relative scatter the image pipeline measures on stationary targets (notebook 03).
 
 Notebooks 06-09 follow whole test stages of hundreds of photographs, too many to
-render and track in CI. They take the synthetic laboratory's ground-truth points and
-add measurement error; this module measures that error through the images, with the
+render and track in CI. Their headline figures and tables go through rendered photos
+(``image_pipeline.measure_stage``: sheet, ``stereotriax calibrate``, ``stereotriax
+run``) at a few photographs per stage; for the dense time series and the rest, which
+each notebook's boxed note names, they take the synthetic laboratory's ground-truth
+points and add measurement error (the fallback, labelled "library API on ground truth
++ noise (no images)"). This module measures that error through the images, with the
 chain of notebook 03: a stationary dummy in the water-filled cell rendered for the
 Front pair, photographed ``n_frames`` times through ``CameraNoise.paper()``, tracked by
 ``HybridTracker("icgn")``, triangulated through the cell and summarised by

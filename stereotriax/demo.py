@@ -24,7 +24,16 @@ It then measures the project through the very code paths of those commands
 which goes to the stiffness with the test log) and reads the strain and stiffness
 from the results file. No true camera, true cell or other truth enters the
 measurement; the synthetic truth only scores the summary (calibration error of each
-camera centre, axial strain error, stiffness error, precision).
+camera centre, axial strain error, stiffness error, precision against the better of the
+two references of :func:`stereotriax.assess.precision`, saying which), written to
+``summary.json`` with the list of every file the demo wrote. ``demo.png`` shows the
+last frame's axial strain on the unrolled front face, its colour scale centred on the
+face mean with the element noise measured on the rest frames, and the stiffness.
+
+The project writers are reusable for any synthetic stage and rig:
+:func:`write_calibration` (the sheet, its photos per face and ``calibrate*.toml``),
+:func:`write_test` (photos, log and ``test.toml``) and :func:`measure_project` (what
+``stereotriax calibrate`` and ``stereotriax run`` do on the folder).
 """
 
 from __future__ import annotations

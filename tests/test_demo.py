@@ -122,3 +122,37 @@ def test_demo_toml_files_are_valid(tmp_path):
     assert extra["log"]["columns"]["time"] == "datetime"
     assert extra["specimen"] == {"height": 150.0, "diameter": 75.0, "dot_diameter": 2.5}
     assert "[specimen]" in demo._test_toml(3)  # switched on: run goes to the stiffness
+
+
+def test_demo_project_writers_for_several_faces(tmp_path):
+    """Several faces: one sheet and calibrate-<face>.toml each, test.toml names them."""
+    from stereotriax import demo
+    from stereotriax.config import _CAL_KEYS
+    from stereotriax.sheet import CalibrationSheet
+
+    def loads(text):
+        (tmp_path / "x.toml").write_text(text)
+        return io.read_config(tmp_path / "x.toml")
+
+    faces = {"front": ("front_left", "front_right"), "rear": ("rear_left", "rear_right")}
+    run = loads(demo._test_toml(0, faces=faces, layout="staggered"))
+    assert "stationary" not in run["test"]
+    assert run["grid"]["layout"] == "staggered"
+    assert [f["calibration"] for f in run["faces"]] == ["cameras-front.json", "cameras-rear.json"]
+    assert [c["images"] for c in run["faces"][1]["cameras"]] == [
+        "photos/rear_left",
+        "photos/rear_right",
+    ]
+    cal = loads(demo._calibrate_toml(CalibrationSheet(), faces["rear"], "-rear"))
+    check_keys(cal["calibration"], _CAL_KEYS, "[calibration]")
+    assert cal["calibration"]["output"] == "cameras-rear.json"
+    assert cal["calibration"]["report"] == "calibration-report-rear"
+    assert cal["calibration"]["sheet"]["csv"] == "sheet-rear/sheet.csv"
+    assert [c["photos"] for c in cal["calibration"]["cameras"]] == [
+        ["calibration-rear/rear_left"],
+        ["calibration-rear/rear_right"],
+    ]
+    # written_files lists what is on disk, relative and sorted
+    (tmp_path / "a" / "b").mkdir(parents=True)
+    (tmp_path / "a" / "b" / "c.txt").write_text("x")
+    assert "a/b/c.txt" in demo.written_files(tmp_path)
