@@ -508,18 +508,24 @@ def _cell_difference(rig_cell) -> list[str]:
 
 
 def stationary_strain_noise(strains: xr.Dataset, n_stationary: int, variable="eps_a") -> float:
-    """One element's strain noise: RMS over elements of its scatter on the rest frames.
+    """One element's strain noise, measured on the rest frames against the first photo.
+
+    The strains are counted from the first photo, so on the rest frames (nothing
+    moves) each one is pure error: that of the frame and that of the first photo. This
+    is the scatter a strain map of any later frame carries (both photos' noise), not
+    the scatter of the rest frames about their own mean (one photo's, ``sqrt(2)``
+    times smaller).
 
     Returns
     -------
     float
-        ``sqrt(mean over elements of var over the first n_stationary frames)`` of
-        ``variable`` (a fraction; ``ddof=1``), NaN with fewer than two rest frames.
+        RMS of ``variable`` (a fraction) over the elements and rest frames ``1`` to
+        ``n_stationary - 1``; NaN with fewer than two rest frames.
     """
     if n_stationary < 2:
         return math.nan
-    still = strains[variable].isel(time=slice(0, n_stationary))
-    return float(np.sqrt(still.var("time", ddof=1).mean(skipna=True)))
+    still = strains[variable].isel(time=slice(1, n_stationary))
+    return float(np.sqrt((still**2).mean(skipna=True)))
 
 
 def _precision(m) -> dict:

@@ -44,8 +44,17 @@ def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch):
     other = prec["drift_mm" if prec["reference"] == "relative" else "relative_mm"]
     assert sum(prec["mm"].values()) <= sum(other.values())
     assert max(prec["mm"].values()) < 0.005
-    # the element strain noise stated on the figure: finite, far below the 0.4 % strain
-    assert 0 < summary["element_eps_a_noise"] < 2e-4
+    # the element strain noise stated on the figure: finite, far below the 0.4 % strain,
+    # and the scatter the map of a loaded frame carries: the element strains of the first
+    # loaded photo scatter about their face mean by about as much (measured ratio 1.14;
+    # later frames add the tracker's motion-dependent error)
+    noise = summary["element_eps_a_noise"]
+    assert 0 < noise < 2e-4
+    from stereotriax.rig import Measurement
+
+    first = Measurement.open(tmp_path / "results.nc").strains.eps_a.isel(time=3).values
+    spread = np.nanstd(first, ddof=1)
+    assert 0.6 < spread / noise < 1.6, (spread, noise)
     assert summary["cell"]["rendered_differs"] == []
     # the project a user would have; summary.json lists every file the demo wrote
     on_disk = sorted(
