@@ -55,7 +55,7 @@ def _print_demo(summary: dict) -> None:
         f"z {o['z'] * 1e3:.2f} um)"
     )
     print(
-        "  element axial strain noise on the rest frames (1 sd, stated on the figure): "
+        "  element axial strain noise, rest frames against the first photo (1 sd, on the figure): "
         f"{summary['element_eps_a_noise'] * 100:.4f} %"
     )
     st = summary["stiffness"]

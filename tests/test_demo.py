@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.slow
-def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch):
+def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch, capsys):
     from stereotriax.demo import DemoSettings, run_demo
 
     summary = run_demo(tmp_path, settings=DemoSettings.quick())
@@ -44,6 +44,14 @@ def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch):
     other = prec["drift_mm" if prec["reference"] == "relative" else "relative_mm"]
     assert sum(prec["mm"].values()) <= sum(other.values())
     assert max(prec["mm"].values()) < 0.005
+    # the printed summary says which reference the precision is against
+    from stereotriax.cli import _print_demo
+
+    _print_demo(summary)
+    printed = capsys.readouterr().out
+    words = {"drift": "the face's rigid motion", "relative": "the single plain reference dot"}
+    assert words[prec["reference"]] in printed and "the better of the two references" in printed
+    assert f"{prec['mm']['z'] * 1e3:.2f} um" in printed
     # the element strain noise stated on the figure: finite, far below the 0.4 % strain,
     # and the scatter the map of a loaded frame carries: the element strains of the first
     # loaded photo scatter about their face mean by about as much (measured ratio 1.14;
