@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.slow
-def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch):
+def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch, capsys):
     from stereotriax.demo import DemoSettings, run_demo
 
     summary = run_demo(tmp_path, settings=DemoSettings.quick())
@@ -37,11 +37,53 @@ def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch):
     st = summary["stiffness"]
     assert st["max_strain_percent"] >= 0.2
     assert st["max_abs_error_percent_from_0.2%"] < 0.5, st
-    assert max(summary["precision_relative_mm"].values()) < 0.005
+    # precision against the better of assess.precision's two references, named
+    prec = summary["precision"]
+    assert prec["reference"] in ("relative", "drift")
+    assert prec["mm"] == prec[f"{prec['reference']}_mm"]
+    other = prec["drift_mm" if prec["reference"] == "relative" else "relative_mm"]
+    assert sum(prec["mm"].values()) <= sum(other.values())
+    assert max(prec["mm"].values()) < 0.005
+    # the printed summary says which reference the precision is against
+    from stereotriax.cli import _print_demo
+
+    _print_demo(summary)
+    printed = capsys.readouterr().out
+    words = {"drift": "the face's rigid motion", "relative": "the single plain reference dot"}
+    assert words[prec["reference"]] in printed and "the better of the two references" in printed
+    assert f"{prec['mm']['z'] * 1e3:.2f} um" in printed
+    # the element strain noise stated on the figure: finite, far below the 0.4 % strain,
+    # and the scatter the map of a loaded frame carries: the element strains of the first
+    # loaded photo scatter about their face mean by about as much (measured ratio 1.14;
+    # later frames add the tracker's motion-dependent error)
+    noise = summary["element_eps_a_noise"]
+    assert 0 < noise < 2e-4
+    from stereotriax.rig import Measurement
+
+    first = Measurement.open(tmp_path / "results.nc").strains.eps_a.isel(time=3).values
+    spread = np.nanstd(first, ddof=1)
+    assert 0.6 < spread / noise < 1.6, (spread, noise)
     assert summary["cell"]["rendered_differs"] == []
-    # the project a user would have
-    for f in summary["files"]:
-        assert (tmp_path / f).exists(), f
+    # the project a user would have; summary.json lists every file the demo wrote
+    on_disk = sorted(
+        p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*") if p.is_file()
+    )
+    assert summary["files"] == on_disk
+    assert json.loads((tmp_path / "summary.json").read_text()) == summary
+    for f in (
+        "sheet/sheet.pdf",
+        "calibrate.toml",
+        "test.toml",
+        "log.csv",
+        "cameras.json",
+        "results.nc",
+        "demo.png",
+        "summary.json",
+        "calibration-report/summary.json",
+    ):
+        assert f in summary["files"], f
+    n_photos = sum(f.startswith("photos/") for f in summary["files"])
+    assert n_photos == 2 * summary["stiffness"]["frames"]
     assert "front_left" in io.load_calibration_info(tmp_path / "cameras.json")
     head = (tmp_path / "log.csv").read_text().splitlines()[0].split(",")
     assert head == ["datetime", "load_kN", "cell_kPa", "pore_kPa", "ext_disp_mm", "dV_mm3"]
@@ -97,3 +139,37 @@ def test_demo_toml_files_are_valid(tmp_path):
     assert extra["log"]["columns"]["time"] == "datetime"
     assert extra["specimen"] == {"height": 150.0, "diameter": 75.0, "dot_diameter": 2.5}
     assert "[specimen]" in demo._test_toml(3)  # switched on: run goes to the stiffness
+
+
+def test_demo_project_writers_for_several_faces(tmp_path):
+    """Several faces: one sheet and calibrate-<face>.toml each, test.toml names them."""
+    from stereotriax import demo
+    from stereotriax.config import _CAL_KEYS
+    from stereotriax.sheet import CalibrationSheet
+
+    def loads(text):
+        (tmp_path / "x.toml").write_text(text)
+        return io.read_config(tmp_path / "x.toml")
+
+    faces = {"front": ("front_left", "front_right"), "rear": ("rear_left", "rear_right")}
+    run = loads(demo._test_toml(0, faces=faces, layout="staggered"))
+    assert "stationary" not in run["test"]
+    assert run["grid"]["layout"] == "staggered"
+    assert [f["calibration"] for f in run["faces"]] == ["cameras-front.json", "cameras-rear.json"]
+    assert [c["images"] for c in run["faces"][1]["cameras"]] == [
+        "photos/rear_left",
+        "photos/rear_right",
+    ]
+    cal = loads(demo._calibrate_toml(CalibrationSheet(), faces["rear"], "-rear"))
+    check_keys(cal["calibration"], _CAL_KEYS, "[calibration]")
+    assert cal["calibration"]["output"] == "cameras-rear.json"
+    assert cal["calibration"]["report"] == "calibration-report-rear"
+    assert cal["calibration"]["sheet"]["csv"] == "sheet-rear/sheet.csv"
+    assert [c["photos"] for c in cal["calibration"]["cameras"]] == [
+        ["calibration-rear/rear_left"],
+        ["calibration-rear/rear_right"],
+    ]
+    # written_files lists what is on disk, relative and sorted
+    (tmp_path / "a" / "b").mkdir(parents=True)
+    (tmp_path / "a" / "b" / "c.txt").write_text("x")
+    assert "a/b/c.txt" in demo.written_files(tmp_path)
