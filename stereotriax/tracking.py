@@ -69,6 +69,11 @@ __all__ = ["HybridTracker", "TrackingSession"]
 
 log = logging.getLogger(__name__)
 
+#: Largest displacement gradient (|du/dx|, |du/dy|, ...) a shape estimate may carry into
+#: the sizing of the search windows: 1.0 is a 100 % local stretch or shear between the
+#: template and the current photo, far beyond a soil membrane's deformation.
+_MAX_GRADIENT = 1.0
+
 _T = STATUS["tracking"]
 _F = STATUS["frame"]
 METHODS = ("icgn", "biquadratic")
@@ -740,7 +745,11 @@ class _Run:
         cfg = self.cfg
         if sel is None:
             sel = np.arange(self.n)
-        a = float(np.abs(self.affine[sel]).reshape(-1, 2, 2).sum(2).max(initial=0))
+        # one target's wild shape estimate (a failed neighbour fit, a huge step between
+        # photos) must not widen every window past the image: size for gradients up to
+        # _MAX_GRADIENT; a target beyond that fails in its own window and is flagged
+        each = np.abs(self.affine[sel]).reshape(-1, 2, 2).sum(2).max(1)
+        a = float(each[each <= 2 * _MAX_GRADIENT].max(initial=0))
         if cfg.method == "icgn" and self.ext is not None:
             ext = float(self.ext[sel].max(initial=1.0))
             return math.ceil(ext * (1 + a) + 1.5) + cfg.order // 2 + 3
@@ -762,6 +771,7 @@ class _Run:
         m = len(sel)
         if half is None:
             half = self._window_half(sel)
+        half = min(half, (min(img.shape[:2]) - 1) // 2)  # a window never exceeds the image
         cen = np.rint(pred).astype(np.int64)
         org, inside = sp.window_origins(img.shape, cen, half)
         if cfg.method != "icgn":  # "icgn" gets them from the correlation kernel
@@ -866,6 +876,7 @@ class _Run:
         grad = coef[:, 1:, :]  # d(dv, du) / d(row, col)
         nb = np.stack([grad[:, 1, 1], grad[:, 0, 1], grad[:, 1, 0], grad[:, 0, 0]], axis=1)
         use = tmpl0 & valid & np.isfinite(nb).all(axis=1)
+        use &= (np.abs(nb) <= _MAX_GRADIENT).all(axis=1)  # beyond: a failed fit, not a shape
         self.affine[use] = nb[use]
 
     def _needs_ptv(self, gap, reseeded):

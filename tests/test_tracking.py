@@ -643,3 +643,26 @@ def test_every_target_to_fifteen_percent_strain_rendered_through_the_cell():
     du = (ds.u.values - ds.u.values[:1]) - (tu[:, tid] - tu[:1, tid])
     dv = (ds.v.values - ds.v.values[:1]) - (tv[:, tid] - tv[:1, tid])
     assert np.sqrt(np.mean(du[-1] ** 2 + dv[-1] ** 2)) < 0.05
+
+
+def test_one_target_with_a_wild_shape_does_not_widen_every_window(grid, rng):
+    """A target whose shape estimate went wild (a bad neighbour fit, a huge step between
+    photos) must not make every window larger than the image: the frame is measured,
+    not refused with a ValueError."""
+    pos, rows, cols, _ = grid
+    frames = [render(pos + s, noise=0.5, rng=rng) for s in ([0.0, 0.0], [0.3, 0.2], [0.5, 0.4])]
+    session = HybridTracker(progress=False).session(frames[0], start_ds(pos, rows, cols))
+    first = session.advance(frames[1:2])
+    assert (first.status.values == T.tracked).all()
+    run = session._run
+
+    def wild():  # the neighbours' fit gives target 3 a nonsense shape: a 60x stretch
+        run.affine[3] = [40.0, -25.0, 30.0, 60.0]
+
+    run._shape_from_neighbours = wild
+    out = session.advance(frames[2:])
+    good = np.delete(np.arange(len(pos)), 3)
+    assert (out.status.values[0, good] == T.tracked).all()
+    eu, ev = errors(out.isel(target=good), np.add(pos, [0.5, 0.4])[None, good])
+    assert_allclose(eu, 0, atol=0.02)
+    assert_allclose(ev, 0, atol=0.02)
