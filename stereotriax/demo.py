@@ -564,10 +564,9 @@ def run_demo(out_dir="stereotriax-demo", *, settings: DemoSettings | None = None
     """
     import json
 
-    import matplotlib
+    from stereotriax.plot import _Detached
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _Detached()  # figures to files: the user's matplotlib backend is left alone
 
     from stereotriax import plot
     from stereotriax.config import calibrate_config, run_config

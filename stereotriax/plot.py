@@ -12,6 +12,26 @@ import xarray as xr
 __all__ = ["degradation_curve", "displacement_profile", "strain_map", "stress_strain"]
 
 
+class _Detached:
+    """pyplot's ``subplots`` and ``close`` for figures that no pyplot backend sees.
+
+    Library code that writes figures to files (the run report, the demo) draws on these:
+    it never switches the user's backend (a notebook's inline figures stay on) and never
+    adds figures to their pyplot state.
+    """
+
+    @staticmethod
+    def subplots(nrows=1, ncols=1, *, figsize=None, layout=None, squeeze=True, **kwargs):
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=figsize, layout=layout)
+        return fig, fig.subplots(nrows, ncols, squeeze=squeeze, **kwargs)
+
+    @staticmethod
+    def close(fig) -> None:  # a detached figure is freed with its last reference
+        del fig
+
+
 def _axes(ax):
     if ax is None:
         import matplotlib.pyplot as plt

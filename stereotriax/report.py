@@ -81,10 +81,9 @@ def write_report(
     list of pathlib.Path
         The figures written.
     """
-    import matplotlib
+    from stereotriax.plot import _Detached
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _Detached()  # figures to files: the user's matplotlib backend is left alone
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

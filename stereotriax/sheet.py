@@ -365,9 +365,6 @@ class CalibrationSheet:
 
     def write_pdf(self, path) -> Path:
         """Write the sheet as a one-page PDF at true scale (page = sheet, in mm / 25.4 in)."""
-        import matplotlib
-
-        matplotlib.use("Agg", force=False)
         from matplotlib.figure import Figure
         from matplotlib.patches import Circle, Rectangle
 

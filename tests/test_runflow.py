@@ -418,3 +418,22 @@ def test_a_photo_missing_from_one_camera_is_a_flagged_gap(lab, tmp_path):
     assert_allclose(m.points["time"].values, TIMES, atol=1e-3)
     finite = np.isfinite(m.points["y"].isel(face=0).values).sum(axis=1)
     assert finite[4] == 0 and (np.delete(finite, 4) > 150).all()
+
+
+def test_report_leaves_the_users_matplotlib_alone(run, tmp_path):
+    # a notebook's backend (inline) must survive writing a report, and no figure may be
+    # left in pyplot's state for the notebook to show
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    from stereotriax.report import write_report
+
+    before = matplotlib.get_backend()
+    matplotlib.use("svg")
+    try:
+        n_figs = len(plt.get_fignums())
+        assert write_report(run["m"], tmp_path / "report", frames=[-1])
+        assert matplotlib.get_backend() == "svg"
+        assert len(plt.get_fignums()) == n_figs
+    finally:
+        matplotlib.use(before)

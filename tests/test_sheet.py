@@ -194,3 +194,16 @@ def test_synthetic_lab_renders_the_csv(tmp_path, rng):
     on = surf.texture(th, y)
     off = surf.texture(th + 0.5 * sheet.pitch / sheet.radius, y + 0.5 * sheet.pitch)
     assert np.all(on.max(axis=1) > 0.7) and np.allclose(off, 0.10)
+
+
+def test_writing_the_pdf_leaves_the_users_matplotlib_alone(tmp_path):
+    import matplotlib
+
+    before = matplotlib.get_backend()
+    matplotlib.use("svg")
+    try:
+        CalibrationSheet().write_pdf(tmp_path / "sheet.pdf")
+        assert matplotlib.get_backend() == "svg"
+    finally:
+        matplotlib.use(before)
+    assert (tmp_path / "sheet.pdf").read_bytes().startswith(b"%PDF")
