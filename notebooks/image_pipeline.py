@@ -4,7 +4,7 @@
 times given, exactly as ``stereotriax demo`` writes its own (`stereotriax.demo`:
 the calibration sheet and its photos, the photo folders with EXIF times, the test log,
 ``calibrate.toml`` and ``test.toml`` with the nominal cell), then measures it only
-through the commands' code paths, in a process of its own:
+through the commands' code paths:
 `stereotriax.config.calibrate_config` (cameras calibrated from the rendered sheet
 photos) and `stereotriax.config.run_config` (detection, tracking, triangulation
 through the nominal cell, strains, and with the test log the global strains and
@@ -17,10 +17,7 @@ that re-running a notebook reuses it.
 
 import hashlib
 import json
-import pickle
 import shutil
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -90,17 +87,7 @@ def measure_stage(
         if folder.exists():
             shutil.rmtree(folder)
         folder.mkdir(parents=True)
-        job = folder / "job.pkl"
-        job.write_bytes(pickle.dumps((stage, times, specimen, tuple(faces), scale, seed, layout)))
-        # in a process of its own, as a user runs the commands (writing the sheet's PDF
-        # and `stereotriax run`'s report figures select matplotlib's Agg backend, which
-        # would end the notebook's inline figures)
-        script = (
-            f"import sys; sys.path.insert(0, {str(Path(__file__).resolve().parent)!r}); "
-            "import image_pipeline; image_pipeline._write_and_measure(sys.argv[1])"
-        )
-        subprocess.run([sys.executable, "-c", script, str(folder)], check=True)
-        job.unlink()
+        _write_and_measure(folder, stage, times, specimen, tuple(faces), scale, seed, layout)
     record = json.loads(done.read_text())
     return {
         "measurement": Measurement.open(folder / "results.nc"),
@@ -112,12 +99,47 @@ def measure_stage(
     }
 
 
-def _write_and_measure(folder):
-    """Write the project of ``folder/job.pkl`` and measure it (run in a subprocess)."""
-    folder = Path(folder)
-    stage, times, specimen, faces, scale, seed, layout = pickle.loads(
-        (folder / "job.pkl").read_bytes()
+def sheet_calibrated(rig, *, rng, noise=None):
+    """The rig's cameras as a user would have them: calibrated from sheet photos.
+
+    The library's calibration sheet for the nominal cell (the one a user would type,
+    ``stereotriax.demo.NOMINAL_CELL``), wrapped facing the rig's cameras, photographed
+    by each of them (rendered in air) and calibrated with
+    :func:`stereotriax.calibrate.calibrate_camera_from_photos` (DLT, refinement, the
+    dots' eccentricity corrected). No true camera enters: the truth stays with ``rig``.
+
+    Returns
+    -------
+    cameras : dict
+        ``{name: PinholeCamera}``, calibrated.
+    cell : RefractiveCell
+        The nominal cell, to triangulate through.
+    """
+    import math
+
+    from stereotriax.calibrate import calibrate_camera_from_photos
+    from stereotriax.refraction import RefractiveCell
+    from stereotriax.sheet import CalibrationSheet
+    from stereotriax.synthetic.render import render_calibration
+    from stereotriax.synthetic.rig import calibration_sheet
+
+    c = np.mean([cam.center for cam in rig.cameras.values()], axis=0)
+    sheet = CalibrationSheet(
+        outer_radius=demo.NOMINAL_CELL["outer_radius"], reference_angle=math.atan2(c[0], c[2])
     )
+    photos = render_calibration(rig, calibration_sheet(sheet=sheet), rng=rng, noise=noise)
+    cameras = {
+        name: calibrate_camera_from_photos(
+            [photos.frames[name][0]], sheet.known_xyz(), name=name,
+            dot_diameter=sheet.dot_diameter,
+        ).camera
+        for name in rig.cameras
+    }  # fmt: skip
+    return cameras, RefractiveCell(**demo.NOMINAL_CELL)
+
+
+def _write_and_measure(folder, stage, times, specimen, faces, scale, seed, layout):
+    """Write the project in ``folder`` and measure it, as a user runs the commands."""
     rng = np.random.default_rng(seed)
     rig = paper_rig(scale=scale, faces=faces)
     noise = CameraNoise()

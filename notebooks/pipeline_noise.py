@@ -9,7 +9,8 @@ points and add measurement error (the fallback, labelled "library API on ground 
 + noise (no images)"). This module measures that error through the images, with the
 chain of notebook 03: a stationary dummy in the water-filled cell rendered for the
 Front pair, photographed ``n_frames`` times through ``CameraNoise.paper()``, tracked by
-``HybridTracker("icgn")``, triangulated through the cell and summarised by
+``HybridTracker("icgn")``, triangulated through the nominal cell with cameras
+calibrated from rendered sheet photos (``image_pipeline.sheet_calibrated``), summarised by
 ``assess.precision`` (displacements relative to the central target, raw).
 
 The result is cached in ``_cache/`` beside this file, keyed by its arguments, so that
@@ -23,6 +24,7 @@ import cv2
 import numpy as np
 import xarray as xr
 
+from image_pipeline import sheet_calibrated
 from stereotriax import assess, triangulate
 from stereotriax.rig import match_views
 from stereotriax.synthetic.noise import CameraNoise
@@ -44,7 +46,7 @@ def relative_scatter(scale=0.25, n_frames=15, seed=3):
         deviation over frames, relative to the central target); ``targets``,
         ``n_frames``, ``scale``: what was measured.
     """
-    key = f"relative_scatter_s{scale}_n{n_frames}_seed{seed}.json"
+    key = f"relative_scatter_sheet_s{scale}_n{n_frames}_seed{seed}.json"
     if (CACHE / key).exists():
         return json.loads((CACHE / key).read_text())
     rng = np.random.default_rng(seed)
@@ -62,7 +64,9 @@ def relative_scatter(scale=0.25, n_frames=15, seed=3):
         start = grid.detect(shots[0])
         tracks.append(HybridTracker("icgn", progress=False).track(grey, start, times=times))
     labels, uv = match_views(tracks)
-    tri = triangulate([rig.cameras[n] for n in names], uv, rig.cell)
+    # cameras calibrated from rendered sheet photos, the nominal cell: as a user has them
+    cameras, cell = sheet_calibrated(rig, rng=rng, noise=CameraNoise())
+    tri = triangulate([cameras[n] for n in names], uv, cell)
     points = xr.Dataset(
         {k: (("time", "target"), tri.points[..., j]) for j, k in enumerate("xyz")},
         coords={"time": times, "target": np.arange(len(labels))},
