@@ -25,12 +25,13 @@ import numpy as np
 import xarray as xr
 
 from image_pipeline import sheet_calibrated
-from stereotriax import assess, triangulate
+from stereotriax import assess
 from stereotriax.rig import match_views
 from stereotriax.synthetic.noise import CameraNoise
 from stereotriax.synthetic.render import render
 from stereotriax.synthetic.rig import dummy_cylinder, paper_rig
 from stereotriax.targets import TargetGrid
+from stereotriax.triangulate import triangulate
 from stereotriax.tracking import HybridTracker
 
 CACHE = Path(__file__).resolve().parent / "_cache"

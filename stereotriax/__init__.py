@@ -25,17 +25,14 @@ from stereotriax.errors import (
     TrackingError,
 )
 
-# `triangulate` names both a submodule and its function: bound here, eagerly, so that
-# importing the submodule later (``import stereotriax.rig`` does) cannot rebind the
-# package attribute to the module (light: NumPy and the camera model)
-from stereotriax.triangulate import Triangulation, triangulate
-
 # public name -> module that defines it; loaded on first access (PEP 562)
 _LAZY = {
     "PinholeCamera": "stereotriax.camera",
     "CalibrationReport": "stereotriax.camera",
     "RefractiveCell": "stereotriax.refraction",
     "FlatWindow": "stereotriax.refraction",
+    "triangulate": "stereotriax.triangulate",
+    "Triangulation": "stereotriax.triangulate",
     "HybridTracker": "stereotriax.tracking",
     "TrackingSession": "stereotriax.tracking",
     "TargetGrid": "stereotriax.targets",
@@ -77,6 +74,7 @@ if _typing.TYPE_CHECKING:  # pragma: no cover
     from stereotriax.strain import StrainMesh
     from stereotriax.targets import TargetGrid
     from stereotriax.tracking import HybridTracker, TrackingSession
+    from stereotriax.triangulate import Triangulation, triangulate
 
 
 def __getattr__(name: str):

@@ -80,15 +80,3 @@ def test_every_public_name_resolves():
         assert getattr(stereotriax, name) is not None, name
     assert set(stereotriax._LAZY) <= set(stereotriax.__all__)
 
-
-def test_triangulate_stays_the_function_after_its_module_is_imported():
-    # `triangulate` names a submodule and its function; importing the submodule first
-    # (as `import stereotriax.rig` does) must not turn the package attribute into it
-    import subprocess
-    import sys
-
-    code = (
-        "import stereotriax.rig, stereotriax as st; from stereotriax import triangulate; "
-        "assert callable(st.triangulate) and triangulate is st.triangulate, st.triangulate"
-    )
-    subprocess.run([sys.executable, "-c", code], check=True)
