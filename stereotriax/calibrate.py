@@ -661,9 +661,10 @@ def calibrate_camera_from_photos(
         Printed dot diameter, mm, of a sheet wrapped on a cylinder about the world
         ``y`` axis (the cell). Given, the perspective offset of each dot's image
         centroid from the image of its centre is predicted from the fitted camera
-        (:func:`stereotriax.eccentricity.dot_offsets`) and the fit repeated three
-        times with the measured centroids corrected (dots seen more obliquely than
-        the offsets are trusted for are left out): on the demo's sheet this takes
+        (:func:`stereotriax.eccentricity.dot_offsets`) and the fit repeated with the
+        measured centroids corrected until the camera centre stops moving
+        (:func:`stereotriax.eccentricity.iterate_corrected`; dots seen more obliquely
+        than the offsets are trusted for are left out): on the demo's sheet this takes
         the camera centres from 0.11 mm to under 0.01 mm of the truth. None: no
         correction.
 
@@ -712,18 +713,16 @@ def calibrate_camera_from_photos(
     try:
         cam, report = _calibrate_matched(uv, xyz, **kw)
         if dot_diameter is not None:
-            from stereotriax.eccentricity import correct_pixels, cylinder_normals, dot_offsets
+            # a dot's image centroid is not the image of its centre (perspective on the
+            # cylinder): refit with corrected centroids until the camera stops moving
+            from stereotriax.eccentricity import cylinder_normals, iterate_corrected
 
             _check_on_cylinder(xyz, name)
             normals, radii = cylinder_normals(xyz)
-            for _ in range(3):
-                # a dot's image centroid is not the image of its centre (perspective on
-                # the cylinder): predict the offset from the fitted camera, fit again
-                # with corrected centroids (dots too oblique to trust are left out)
-                off = dot_offsets(cam, xyz, normals, float(dot_diameter), radius=radii)
-                fixed = correct_pixels(uv, off, oblique="drop")
-                used = np.isfinite(fixed).all(axis=1)
-                cam, report = _calibrate_matched(fixed[used], xyz[used], **kw)
+            cam, report, off, used, _ = iterate_corrected(
+                lambda u, x: _calibrate_matched(u, x, **kw),
+                uv, xyz, normals, radii, float(dot_diameter), camera=cam,
+            )  # fmt: skip
             bias = np.where(used[:, None], off.offset, 0.0)
     except CalibrationError as exc:
         raise CalibrationError(f"camera {name!r}: {exc}") from exc

@@ -91,6 +91,7 @@ __all__ = [
     "correct_pixels",
     "cylinder_normals",
     "dot_offsets",
+    "iterate_corrected",
 ]
 
 log = logging.getLogger(__name__)
@@ -438,6 +439,91 @@ def _known_normals(normals, xyz, axis_point, axis_direction):
     )
 
 
+def iterate_corrected(
+    fit,
+    uv,
+    xyz,
+    normals,
+    radii,
+    dot_diameter: float,
+    *,
+    camera: PinholeCamera,
+    axis_direction=(0.0, 1.0, 0.0),
+    max_obliquity: float = MAX_OBLIQUITY,
+    tol: float = 1e-4,
+    max_iter: int = 10,
+):
+    """Refit a camera with eccentricity-corrected centroids until its centre stops moving.
+
+    The one loop behind every corrected calibration (:func:`calibrate_corrected`,
+    :func:`stereotriax.calibrate.calibrate_camera_from_photos`): predict each dot's
+    offset from the current camera (:func:`dot_offsets`), subtract it from the measured
+    centroids, fit again, until the camera centre moves less than ``tol``.
+
+    Parameters
+    ----------
+    fit : callable
+        ``(uv (m, 2), xyz (m, 3)) -> (PinholeCamera, CalibrationReport)``.
+    uv, xyz : ndarray, shapes (n, 2) and (n, 3)
+        Measured centroids (pixel) and the dots' known centres (mm).
+    normals, radii : ndarray, shapes (n, 3) and (n,)
+        Outward normals and surface radii of the dots (:func:`cylinder_normals`).
+    dot_diameter : float
+        mm.
+    camera : PinholeCamera
+        The uncorrected fit, the start.
+    axis_direction, max_obliquity
+        As for :func:`dot_offsets`; dots seen more obliquely are left out of the fits.
+    tol : float
+        Convergence: the camera centre moved less than this, mm.
+    max_iter : int
+        Most corrected fits.
+
+    Returns
+    -------
+    camera : PinholeCamera
+    report : CalibrationReport
+        Of the last fit.
+    offsets
+        The last prediction (:func:`dot_offsets`).
+    used : ndarray of bool, shape (n,)
+        Dots in the last fit.
+    shifts : list of float
+        How far the camera centre moved in each fit, mm.
+    """
+    if not tol > 0:
+        raise ValueError(f"tol must be positive (mm); got {tol!r}")
+    if int(max_iter) < 1:
+        raise ValueError(f"max_iter must be >= 1; got {max_iter!r}")
+    cam, rep, shifts = camera, None, []
+    for _ in range(int(max_iter)):
+        off = dot_offsets(
+            cam,
+            xyz,
+            normals,
+            float(dot_diameter),
+            radius=radii,
+            axis_direction=axis_direction,
+            max_obliquity=max_obliquity,
+        )
+        fixed = correct_pixels(uv, off, oblique="drop")
+        used = np.isfinite(fixed).all(axis=1)
+        new, rep = fit(fixed[used], xyz[used])
+        shifts.append(float(np.linalg.norm(new.center - cam.center)))
+        cam = new
+        if shifts[-1] < tol:
+            break
+    else:
+        log.warning(
+            "corrected calibration: the camera centre still moved %.2e mm after %d "
+            "fits (tol %.1e mm)",
+            shifts[-1],
+            len(shifts),
+            tol,
+        )
+    return cam, rep, off, used, shifts
+
+
 def calibrate_corrected(
     detections: xr.Dataset,
     known_xyz,
@@ -504,57 +590,30 @@ def calibrate_corrected(
     paper's resolution. The iteration converges in 2-4 calibrations (the offsets
     depend on the camera only weakly). See the Algorithms page of the docs.
     """
-    from stereotriax.calibrate import _match, calibrate_from_targets
+    from stereotriax.calibrate import _calibrate_matched, _match, calibrate_from_targets
 
     if not isinstance(detections, xr.Dataset):
         raise TypeError(f"detections must be an xarray.Dataset; got {type(detections).__name__}")
     if not (np.isscalar(dot_diameter) and float(dot_diameter) > 0):
         raise ValueError(f"dot_diameter must be a positive number (mm); got {dot_diameter!r}")
-    if not tol > 0:
-        raise ValueError(f"tol must be positive (mm); got {tol!r}")
-    if int(max_iter) < 1:
-        raise ValueError(f"max_iter must be >= 1; got {max_iter!r}")
     cam0, rep0 = calibrate_from_targets(detections, known_xyz, **options)
     uv, xyz, rc = _match(detections, known_xyz)
     nrm, rad = _known_normals(normals, xyz, axis_point, axis_direction)
-    keys = {(int(r), int(c)): k for k, (r, c) in enumerate(rc)}
-    rows = detections["row"].values.astype(np.int64)
-    cols = detections["col"].values.astype(np.int64)
-    at = np.array([keys.get((int(r), int(c)), -1) for r, c in zip(rows, cols, strict=True)])
-    cam, rep = cam0, rep0
-    shifts: list[float] = []
-    converged = False
-    for _ in range(int(max_iter)):
-        off = dot_offsets(
-            cam,
-            xyz,
-            nrm,
-            float(dot_diameter),
-            radius=rad,
-            axis_direction=axis_direction,
-            max_obliquity=max_obliquity,
-        )
-        fixed = correct_pixels(uv, off, oblique="drop")
-        u = np.full(rows.size, np.nan)
-        v = np.full(rows.size, np.nan)
-        m = at >= 0
-        u[m], v[m] = fixed[at[m], 0], fixed[at[m], 1]
-        corrected = detections.assign(u=(detections["u"].dims, u), v=(detections["v"].dims, v))
-        new, rep = calibrate_from_targets(corrected, known_xyz, **options)
-        shift = float(np.linalg.norm(new.center - cam.center))
-        shifts.append(shift)
-        cam = new
-        if shift < tol:
-            converged = True
-            break
-    if not converged:
-        log.warning(
-            "calibrate_corrected: the camera centre still moved %.2e mm after %d "
-            "iterations (tol %.1e mm)",
-            shifts[-1],
-            len(shifts),
-            tol,
-        )
+    size = None
+    if "width" in detections.attrs and "height" in detections.attrs:
+        size = (int(detections.attrs["width"]), int(detections.attrs["height"]))
+    kw = {"intrinsics": None, "distortion": "none", "loss": "soft_l1", "f_scale": 1.0}
+    kw["min_points"] = 12
+    kw.update(options)
+
+    def fit(u, x):
+        return _calibrate_matched(u, x, size=size, **kw)
+
+    cam, rep, off, _, shifts = iterate_corrected(
+        fit, uv, xyz, nrm, rad, dot_diameter, camera=cam0, axis_direction=axis_direction,
+        max_obliquity=max_obliquity, tol=tol, max_iter=max_iter,
+    )  # fmt: skip
+    converged = shifts[-1] < tol
     offsets = xr.Dataset(
         {
             "u_offset": ("target", off.offset[:, 0]),
