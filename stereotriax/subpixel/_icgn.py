@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 from typing import NamedTuple
 
 import numpy as np
@@ -364,6 +365,7 @@ def icgn(
 
     :doc:`/algorithms`, "Sub-pixel localisation".
     """
+    _check_order(order)
     out, todo, rel = _icgn_setup(ref, origin, p0, active)
     if _use_numba(backend):
         loop = _compiled().icgn_loop
@@ -378,6 +380,14 @@ def icgn(
     else:
         _icgn_numpy(ref, coeffs, rel, todo, out, order, max_iter, tol)
     return _icgn_result(out)
+
+
+#: :func:`icgn`'s keyword options and their defaults, read from its signature
+_ICGN_DEFAULTS = {
+    k: v.default
+    for k, v in inspect.signature(icgn).parameters.items()
+    if v.kind is inspect.Parameter.KEYWORD_ONLY
+}
 
 
 def _icgn_numpy(ref, coeffs, rel, todo, out, order, max_iter, tol):
@@ -462,21 +472,27 @@ def icgn_image(
     origin: np.ndarray,
     half: int,
     p0: np.ndarray,
-    *,
-    order: int = 5,
-    max_iter: int = 20,
-    tol: float = 1e-4,
-    active: np.ndarray | None = None,
-    backend: str = "auto",
+    **options,
 ):
     """:func:`icgn` on windows of side ``2 half + 1`` cut from ``image`` at ``origin``.
 
-    The same as ``icgn(ref, prefilter_windows(windows, order), origin, p0, ...)`` with
-    ``windows`` the image's pixels at ``origin`` (:func:`window_origins`), but with the
-    compiled kernels each target's window is cut, prefiltered and correlated in one
+    The same as ``icgn(ref, prefilter_windows(windows, order), origin, p0, **options)``
+    with ``windows`` the image's pixels at ``origin`` (:func:`window_origins`), but with
+    the compiled kernels each target's window is cut, prefiltered and correlated in one
     pass while it is in cache: no ``(n, side, side)`` stacks of windows and
-    coefficients are made. ``image (H, W)`` of any real dtype (8-bit frames are read
-    as they are).
+    coefficients are made.
+
+    Parameters
+    ----------
+    ref, origin, p0
+        As :func:`icgn`.
+    image : (H, W) array
+        The current frame, any real dtype (8-bit frames are read as they are).
+    half : int
+        Half side of the windows.
+    **options
+        ``order``, ``max_iter``, ``tol``, ``active``, ``backend``: as :func:`icgn`,
+        with its defaults.
 
     Returns
     -------
@@ -485,26 +501,23 @@ def icgn_image(
     stats : tuple of three (n,) float64
         Smallest, largest and mean value of each window (:func:`window_stats`), for
         every target, active or not.
+
+    Raises
+    ------
+    TypeError
+        For an option :func:`icgn` does not take.
     """
+    opt = _icgn_options(options)
+    order = _check_order(opt["order"])
     side = 2 * int(half) + 1
     origin = np.asarray(origin, dtype=np.int64).reshape(-1, 2)
-    if not _use_numba(backend):
+    if not _use_numba(opt["backend"]):
         view = sliding_window_view(image, (side, side))
         win = view[origin[:, 0], origin[:, 1]].astype(np.float64)
         coeffs = prefilter_windows(win, order, backend="numpy")
-        out = icgn(
-            ref,
-            coeffs,
-            origin,
-            p0,
-            order=order,
-            max_iter=max_iter,
-            tol=tol,
-            active=active,
-            backend="numpy",
-        )
+        out = icgn(ref, coeffs, origin, p0, **{**opt, "backend": "numpy"})
         return (*out, (win.min((1, 2)), win.max((1, 2)), win.mean((1, 2))))
-    out, todo, rel = _icgn_setup(ref, origin, p0, active)
+    out, todo, rel = _icgn_setup(ref, origin, p0, opt["active"])
     img = image if image.flags.c_contiguous else np.ascontiguousarray(image)
     stats = np.empty((3, len(origin)))
     _compiled().icgn_image(
@@ -515,11 +528,29 @@ def icgn_image(
         kernel_ref(ref, rel, todo),
         out,
         int(order),
-        int(max_iter),
-        float(tol),
+        int(opt["max_iter"]),
+        float(opt["tol"]),
         stats,
     )
     return (*_icgn_result(out), tuple(stats))
+
+
+def _icgn_options(options: dict) -> dict:
+    """``options`` completed with :func:`icgn`'s keyword defaults; unknown keys refused."""
+    unknown = sorted(set(options) - set(_ICGN_DEFAULTS))
+    if unknown:
+        raise TypeError(
+            f"unknown IC-GN option(s) {unknown}; the options are {sorted(_ICGN_DEFAULTS)}"
+        )
+    return {**_ICGN_DEFAULTS, **options}
+
+
+def _check_order(order) -> int:
+    if order not in (3, 5):
+        raise ValueError(
+            f"order must be 3 or 5 (the B-spline order of the current windows); got {order!r}"
+        )
+    return int(order)
 
 
 def _icgn_setup(ref, origin, p0, active):

@@ -65,31 +65,22 @@ else:  # pragma: no cover
     _njit_inline = _njit
 
 
-class KernelRef(NamedTuple):
-    """The reference subsets of a batch of ``n`` targets, as the kernels read them.
+#: The fields of :class:`~stereotriax.subpixel.IcgnReference` the kernels read.
+KERNEL_FIELDS = (
+    "xi", "eta", "weight", "f", "fnorm", "jac", "hess", "jsum", "jf", "sgrad", "jsum_s",
+    "scale", "basis", "keep",
+)  # fmt: skip
 
-    The fields of :class:`~stereotriax.subpixel.IcgnReference` the iterations use, as
-    C-contiguous float64 arrays (``keep`` as 0/1), plus ``rel (n, 2)``, the subset
-    centre ``(row, col)`` in each current window, and ``todo (n,)``, 1 for the targets
-    to solve.
-    """
+KernelRef = NamedTuple(
+    "KernelRef",
+    [("rel", np.ndarray), *((k, np.ndarray) for k in KERNEL_FIELDS), ("todo", np.ndarray)],
+)
+KernelRef.__doc__ = """The reference subsets of a batch of ``n`` targets, as the kernels read them.
 
-    rel: np.ndarray
-    xi: np.ndarray
-    eta: np.ndarray
-    wt: np.ndarray
-    f: np.ndarray
-    fnorm: np.ndarray
-    jac: np.ndarray
-    hess: np.ndarray
-    jsum: np.ndarray
-    jf: np.ndarray
-    sgrad: np.ndarray
-    jsum_s: np.ndarray
-    scale: np.ndarray
-    basis: np.ndarray
-    keep: np.ndarray
-    todo: np.ndarray
+``rel (n, 2)``, the subset centre ``(row, col)`` in each current window; the fields
+:data:`KERNEL_FIELDS` of :class:`~stereotriax.subpixel.IcgnReference` as C-contiguous
+float64 arrays (``keep`` as 0/1); ``todo (n,)``, 1 for the targets to solve.
+"""
 
 
 class KernelOut(NamedTuple):
@@ -106,10 +97,8 @@ class KernelOut(NamedTuple):
 
 
 class _Scratch(NamedTuple):
-    """Work arrays of one target's solve (B-spline weights, sums, 6x6 systems)."""
+    """Work arrays of one target's solve (sums, 6x6 systems)."""
 
-    wr: np.ndarray
-    wc: np.ndarray
     jg: np.ndarray
     jgs: np.ndarray
     hp: np.ndarray
@@ -124,25 +113,11 @@ class _Scratch(NamedTuple):
 
 def kernel_ref(ref, rel, todo) -> KernelRef:
     """:class:`KernelRef` of an ``IcgnReference``, ``rel (n, 2)`` and ``todo (n,) bool``."""
-    f64 = np.ascontiguousarray
-    return KernelRef(
-        f64(rel, dtype=np.float64),
-        f64(ref.xi),
-        f64(ref.eta),
-        f64(ref.weight),
-        f64(ref.f),
-        f64(ref.fnorm),
-        f64(ref.jac),
-        f64(ref.hess),
-        f64(ref.jsum),
-        f64(ref.jf),
-        f64(ref.sgrad),
-        f64(ref.jsum_s),
-        f64(ref.scale),
-        f64(ref.basis),
-        f64(ref.keep, dtype=np.float64),
-        f64(todo, dtype=np.float64),
-    )
+
+    def f64(a):
+        return np.ascontiguousarray(a, dtype=np.float64)
+
+    return KernelRef(f64(rel), *(f64(getattr(ref, k)) for k in KERNEL_FIELDS), f64(todo))
 
 
 @_njit_fast
@@ -153,112 +128,59 @@ def _nb_gain(poles):
     return lam
 
 
-@_njit_fast
-def _nb_iir_flat(c, n, m, poles, s):
+@_njit_inline
+def _nb_iir(c, n, es, lines, ls, poles, s):
     # the recursive B-spline prefilter (Unser's causal/anticausal pair per pole, mirror
-    # boundaries) along axis 0 of a flat (n * m) C-order array, vectorised over axis 1,
-    # without the gain (the caller applies it): unsigned flat indices, unit-stride inner
-    # loops; s (m,) is scratch
+    # boundaries) along the n elements (stride es) of each of the independent lines
+    # (stride ls) of the flat array c, in place, without the gain (the caller applies
+    # it); the loop over the lines is innermost, so no transpose is needed for either
+    # axis, and unsigned flat indices; s (lines,) is scratch
     if n == 1:
         return
-    um = np.uint64(m)
+    ul = np.uint64(lines)
+    ues = np.uint64(es)
+    uls = np.uint64(ls)
+    last = np.uint64(n - 1) * ues
     for z in poles:
         horizon = min(n, int(np.ceil(np.log(1e-15) / np.log(abs(z)))) + 1)
         if horizon < n:
-            for q in range(um):
-                s[q] = c[q]
+            for q in range(ul):
+                s[q] = c[q * uls]
             zk = z
             for k in range(1, horizon):
-                b = np.uint64(k) * um
-                for q in range(um):
-                    s[q] += zk * c[b + q]
+                b = np.uint64(k) * ues
+                for q in range(ul):
+                    s[q] += zk * c[b + q * uls]
                 zk *= z
         else:  # exact mirror-boundary sum for short lines
             iz = 1.0 / z
             zn = z ** (n - 1)
-            last = np.uint64(n - 1) * um
-            for q in range(um):
-                s[q] = c[q] + zn * c[last + q]
+            for q in range(ul):
+                s[q] = c[q * uls] + zn * c[last + q * uls]
             zk = z
             z2n = zn * zn * iz
             for k in range(1, n - 1):
-                b = np.uint64(k) * um
-                for q in range(um):
-                    s[q] += (zk + z2n) * c[b + q]
+                b = np.uint64(k) * ues
+                for q in range(ul):
+                    s[q] += (zk + z2n) * c[b + q * uls]
                 zk *= z
                 z2n *= iz
             d = 1.0 - z ** (2 * n - 2)
-            for q in range(um):
+            for q in range(ul):
                 s[q] /= d
-        for q in range(um):
-            c[q] = s[q]
+        for q in range(ul):
+            c[q * uls] = s[q]
         for k in range(1, n):
-            b = np.uint64(k) * um
-            bp = b - um
-            for q in range(um):
-                c[b + q] += z * c[bp + q]
+            b = np.uint64(k) * ues
+            for q in range(ul):
+                c[b + q * uls] += z * c[b - ues + q * uls]
         g = z / (z * z - 1.0)
-        last = np.uint64(n - 1) * um
-        prev = last - um
-        for q in range(um):
-            c[last + q] = g * (c[last + q] + z * c[prev + q])
+        for q in range(ul):
+            c[last + q * uls] = g * (c[last + q * uls] + z * c[last - ues + q * uls])
         for k in range(n - 2, -1, -1):
-            b = np.uint64(k) * um
-            bn = b + um
-            for q in range(um):
-                c[b + q] = z * (c[bn + q] - c[b + q])
-
-
-@_njit_fast
-def _nb_iir_axis1(c, n, m, poles, s):
-    # _nb_iir_flat along axis 1 of the flat (n * m) array: the same operations, in
-    # place, the loops over the n lines innermost (independent recursions: no transpose)
-    if m == 1:
-        return
-    un = np.uint64(n)
-    um = np.uint64(m)
-    for z in poles:
-        horizon = min(m, int(np.ceil(np.log(1e-15) / np.log(abs(z)))) + 1)
-        if horizon < m:
-            for r in range(un):
-                s[r] = c[r * um]
-            zk = z
-            for k in range(1, horizon):
-                uk = np.uint64(k)
-                for r in range(un):
-                    s[r] += zk * c[r * um + uk]
-                zk *= z
-        else:  # exact mirror-boundary sum for short lines
-            iz = 1.0 / z
-            zn = z ** (m - 1)
-            last = um - _U1
-            for r in range(un):
-                s[r] = c[r * um] + zn * c[r * um + last]
-            zk = z
-            z2n = zn * zn * iz
-            for k in range(1, m - 1):
-                uk = np.uint64(k)
-                for r in range(un):
-                    s[r] += (zk + z2n) * c[r * um + uk]
-                zk *= z
-                z2n *= iz
-            d = 1.0 - z ** (2 * m - 2)
-            for r in range(un):
-                s[r] /= d
-        for r in range(un):
-            c[r * um] = s[r]
-        for k in range(1, m):
-            uk = np.uint64(k)
-            for r in range(un):
-                c[r * um + uk] += z * c[r * um + uk - _U1]
-        g = z / (z * z - 1.0)
-        last = um - _U1
-        for r in range(un):
-            c[r * um + last] = g * (c[r * um + last] + z * c[r * um + last - _U1])
-        for k in range(m - 2, -1, -1):
-            uk = np.uint64(k)
-            for r in range(un):
-                c[r * um + uk] = z * (c[r * um + uk + _U1] - c[r * um + uk])
+            b = np.uint64(k) * ues
+            for q in range(ul):
+                c[b + q * uls] = z * (c[b + ues + q * uls] - c[b + q * uls])
 
 
 @_njit_fast
@@ -283,8 +205,8 @@ def _nb_cut_prefilter(image, r0, c0, h, w, poles, out, s):
             rt += v
             out[b + c] = lam2 * v
         tot += rt
-    _nb_iir_flat(out, h, w, poles, s)
-    _nb_iir_axis1(out, h, w, poles, s)
+    _nb_iir(out, h, w, w, 1, poles, s)  # along the columns, the rows side by side
+    _nb_iir(out, w, 1, h, w, poles, s)  # along the rows
     return float(lo), float(hi), tot / (h * w)
 
 
@@ -299,35 +221,17 @@ def _nb_prefilter(win, poles):
 
 
 @_njit_inline
-def _nb_weights(t, order, wv):
-    # B-spline weights at offsets -(order//2) .. order//2 + 1 for fraction t in [0, 1)
-    if order == 3:
-        s = 1.0 - t
-        wv[0] = s * s * s / 6.0
-        wv[1] = (4.0 - 6.0 * t * t + 3.0 * t * t * t) / 6.0
-        wv[2] = (1.0 + 3.0 * t + 3.0 * t * t - 3.0 * t * t * t) / 6.0
-        wv[3] = t * t * t / 6.0
-    else:
-        for j in range(6):
-            x = abs(t - (j - 2))
-            if x < 1.0:
-                x2 = x * x
-                wv[j] = (66.0 - 60.0 * x2 + 30.0 * x2 * x2 - 10.0 * x2 * x2 * x) / 120.0
-            elif x < 2.0:
-                x2 = x * x
-                wv[j] = (
-                    51.0
-                    + 75.0 * x
-                    - 210.0 * x2
-                    + 150.0 * x2 * x
-                    - 45.0 * x2 * x2
-                    + 5.0 * x2 * x2 * x
-                ) / 120.0
-            elif x < 3.0:
-                y = 3.0 - x
-                wv[j] = y * y * y * y * y / 120.0
-            else:
-                wv[j] = 0.0
+def _nb_cubic(t):
+    # the four cubic B-spline weights at offsets -1 .. 2 for a fraction t in [0, 1)
+    s = 1.0 - t
+    t2 = t * t
+    t3 = t2 * t
+    return (
+        s * s * s / 6.0,
+        (4.0 - 6.0 * t2 + 3.0 * t3) / 6.0,
+        (1.0 + 3.0 * t + 3.0 * t2 - 3.0 * t3) / 6.0,
+        t3 / 6.0,
+    )
 
 
 @_njit_inline
@@ -380,26 +284,14 @@ def _nb_solve6(a, b, x):
 
 
 @_njit_inline
-def _nb_cubic_at(cfl, uw, rr, cc):
-    # value at (rr, cc) of the cubic B-spline with coefficients cfl (flat, rows of uw)
+def _nb_cubic_at(src, rr, cc):
+    # value at (rr, cc) of the cubic B-spline with coefficients src = (cfl, uw): flat,
+    # rows of uw
+    cfl, uw = src
     r0 = np.uint64(rr)  # rr, cc >= 1 here: truncation is the floor
     c0 = np.uint64(cc)
-    t = rr - np.float64(r0)
-    s = 1.0 - t
-    t2 = t * t
-    t3 = t2 * t
-    r_0 = s * s * s / 6.0
-    r_1 = (4.0 - 6.0 * t2 + 3.0 * t3) / 6.0
-    r_2 = (1.0 + 3.0 * t + 3.0 * t2 - 3.0 * t3) / 6.0
-    r_3 = t3 / 6.0
-    t = cc - np.float64(c0)
-    s = 1.0 - t
-    t2 = t * t
-    t3 = t2 * t
-    c_0 = s * s * s / 6.0
-    c_1 = (4.0 - 6.0 * t2 + 3.0 * t3) / 6.0
-    c_2 = (1.0 + 3.0 * t + 3.0 * t2 - 3.0 * t3) / 6.0
-    c_3 = t3 / 6.0
+    r_0, r_1, r_2, r_3 = _nb_cubic(rr - np.float64(r0))
+    c_0, c_1, c_2, c_3 = _nb_cubic(cc - np.float64(c0))
     q = (r0 - _U1) * uw + c0 - _U1
     a0 = c_0 * cfl[q] + c_1 * cfl[q + _U1] + c_2 * cfl[q + _U2] + c_3 * cfl[q + _U3]
     q += uw
@@ -412,8 +304,9 @@ def _nb_cubic_at(cfl, uw, rr, cc):
 
 
 @_njit_inline
-def _nb_quintic_at(cfl, uw, rr, cc):
+def _nb_quintic_at(src, rr, cc):
     # the same for the quintic B-spline, (rr, cc) >= 2, branch-free weights
+    cfl, uw = src
     r0 = np.uint64(rr)  # rr, cc >= 2 here: truncation is the floor
     c0 = np.uint64(cc)
     r_0, r_1, r_2, r_3, r_4, r_5 = _nb_quintic(rr - np.float64(r0))
@@ -465,31 +358,28 @@ def _nb_accumulate(acc, k, g, wk, fk, x, yv, jr, sgr):
 
 
 @_njit_inline
-def _nb_sample(cf, rr, cc, order, wr, wc):
-    # value of the B-spline with coefficients cf (h, w) at (rr, cc), both >= order // 2
-    # (any order; the cubic and quintic are written out: _nb_cubic_at, _nb_quintic_at)
-    r0 = int(rr)  # rr, cc are positive here: truncation is the floor
-    c0 = int(cc)
-    half = order // 2
-    ntap = order + 1
-    _nb_weights(rr - r0, order, wr)
-    _nb_weights(cc - c0, order, wc)
-    g = 0.0
-    rb = r0 - half
-    cb = c0 - half
-    for a in range(ntap):
-        acc = 0.0
-        for b in range(ntap):
-            acc += wc[b] * cf[rb + a, cb + b]
-        g += wr[a] * acc
-    return g
+def _nb_point_sums(interp, src, pts, kend, skip_unused, warp):
+    # the Gauss-Newton sums (_nb_accumulate) over a target's points pts = (xi, eta,
+    # weight, f, flat J, flat spline gradients), the current image sampled by
+    # interp(src, row, col) at the points moved by warp = (row, col, m00, m01, m10,
+    # m11); interp is a compile-time argument, so each interpolant gets its own loop
+    xr, er, wr, fr, jr, sgr = pts
+    r_rel, c_rel, m00, m01, m10, m11 = warp
+    acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    for k in range(kend):
+        wk = wr[k]
+        if skip_unused and wk == 0.0:
+            continue
+        x = xr[k]
+        yv = er[k]
+        g = wk * interp(src, r_rel + m10 * x + m11 * yv, c_rel + m00 * x + m01 * yv)
+        acc = _nb_accumulate(acc, k, g, wk, fr[k], x, yv, jr, sgr)
+    return acc
 
 
 @_njit
-def _nb_scratch(order):
+def _nb_scratch():
     return _Scratch(
-        np.empty(order + 1),
-        np.empty(order + 1),
         np.empty(6),
         np.empty(6),
         np.empty((6, 6)),
@@ -628,9 +518,10 @@ def _nb_gn_step(i, ref, out, tmp, sums, m, rad, tol):
 @_njit_fast
 def _nb_icgn_target(cf, i, ref, out, order, max_iter, tol, tmp):
     # IC-GN of target i on its B-spline coefficients cf (h, w); tmp from _nb_scratch
-    rel, xi, eta, wt, f, jac, sgrad = ref.rel, ref.xi, ref.eta, ref.wt, ref.f, ref.jac, ref.sgrad
+    rel, xi, eta, wt, f, jac = ref.rel, ref.xi, ref.eta, ref.weight, ref.f, ref.jac
+    sgrad = ref.sgrad
     p, status, n_iter = out.p, out.status, out.n_iter
-    wr, wc, jg, jgs, bs = tmp.wr, tmp.wc, tmp.jg, tmp.jgs, tmp.bs
+    jg, jgs, bs = tmp.jg, tmp.jgs, tmp.bs
     h, w = cf.shape
     kk = xi.shape[1]
     half = order // 2
@@ -645,12 +536,7 @@ def _nb_icgn_target(cf, i, ref, out, order, max_iter, tol, tmp):
     rad = max(np.sqrt(r2max), 1.0)  # as icgn's NumPy path
     cfl = cf.reshape(h * w)
     uw = np.uint64(w)
-    xr_ = xi[i]
-    er_ = eta[i]
-    wr_ = wt[i]
-    fr_ = f[i]
-    jr_ = jac[i].reshape(kk * 6)
-    sg_ = sgrad[i].reshape(kk * 2)
+    pts = (xi[i], eta[i], wt[i], f[i], jac[i].reshape(kk * 6), sgrad[i].reshape(kk * 2))
     for it in range(max_iter):
         m00 = 1.0 + p[i, 1]
         m01 = p[i, 2]
@@ -684,42 +570,13 @@ def _nb_icgn_target(cf, i, ref, out, order, max_iter, tol, tmp):
         if outside or not np.isfinite(m02 + m12):
             status[i] = OUT_OF_WINDOW
             return
-        acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        # one loop per interpolant, the cubic and quintic written out (flat unsigned
-        # indices, no array arguments): a branch on the order inside the point loop
-        # costs ~40 % (measured)
+        # one point loop a B-spline order (3 or 5, checked by icgn), each with its
+        # interpolant compiled in: a branch on the order inside the loop costs ~40 %
+        warp = (r_rel, c_rel, m00, m01, m10, m11)
         if order == 3:
-            for k in range(kend):
-                wk = wr_[k]
-                if sparse and wk == 0.0:
-                    continue
-                x = xr_[k]
-                yv = er_[k]
-                g = wk * _nb_cubic_at(
-                    cfl, uw, r_rel + m10 * x + m11 * yv, c_rel + m00 * x + m01 * yv
-                )
-                acc = _nb_accumulate(acc, k, g, wk, fr_[k], x, yv, jr_, sg_)
-        elif order == 5:
-            for k in range(kend):
-                wk = wr_[k]
-                if sparse and wk == 0.0:
-                    continue
-                x = xr_[k]
-                yv = er_[k]
-                g = wk * _nb_quintic_at(
-                    cfl, uw, r_rel + m10 * x + m11 * yv, c_rel + m00 * x + m01 * yv
-                )
-                acc = _nb_accumulate(acc, k, g, wk, fr_[k], x, yv, jr_, sg_)
+            acc = _nb_point_sums(_nb_cubic_at, (cfl, uw), pts, kend, sparse, warp)
         else:
-            for k in range(kend):
-                wk = wr_[k]
-                if wk == 0.0:
-                    continue
-                x = xr_[k]
-                yv = er_[k]
-                rr = r_rel + m10 * x + m11 * yv
-                g = wk * _nb_sample(cf, rr, c_rel + m00 * x + m01 * yv, order, wr, wc)
-                acc = _nb_accumulate(acc, k, g, wk, fr_[k], x, yv, jr_, sg_)
+            acc = _nb_point_sums(_nb_quintic_at, (cfl, uw), pts, kend, sparse, warp)
         for a in range(6):
             jg[a] = acc[5 + a]
             jgs[a] = acc[11 + a]
@@ -731,7 +588,7 @@ def _nb_icgn_target(cf, i, ref, out, order, max_iter, tol, tmp):
 @_njit_fast
 def _nb_icgn_loop(coeffs, ref, out, order, max_iter, tol):
     # IC-GN of every target to do, on its window's B-spline coefficients coeffs[i]
-    tmp = _nb_scratch(order)
+    tmp = _nb_scratch()
     for i in range(coeffs.shape[0]):
         if ref.todo[i]:
             _nb_icgn_target(coeffs[i], i, ref, out, order, max_iter, tol, tmp)
@@ -743,7 +600,7 @@ def _nb_icgn_image(image, origin, side, poles, ref, out, order, max_iter, tol, s
     # IC-GN on it while it is in cache: no (n, side, side) coefficient stack; the
     # windows' smallest, largest and mean values into stats (3, n), every target
     n = origin.shape[0]
-    tmp = _nb_scratch(order)
+    tmp = _nb_scratch()
     cf = np.empty((side, side))
     cfl = cf.reshape(side * side)
     sc = np.empty(side)
@@ -751,52 +608,39 @@ def _nb_icgn_image(image, origin, side, poles, ref, out, order, max_iter, tol, s
         r0 = origin[i, 0]
         c0 = origin[i, 1]
         if not ref.todo[i]:  # only the window statistics
-            lo = image[r0, c0]
-            hi = lo
-            tot = 0.0
-            for r in range(side):
-                line = image[r0 + r, c0 : c0 + side]
-                rt = 0.0
-                for v in line:
-                    lo = min(lo, v)
-                    hi = max(hi, v)
-                    rt += v
-                tot += rt
-            stats[0, i] = lo
-            stats[1, i] = hi
-            stats[2, i] = tot / (side * side)
+            lo, hi, mean = _nb_window_stat(image, r0, c0, side)
         else:
             lo, hi, mean = _nb_cut_prefilter(image, r0, c0, side, side, poles, cfl, sc)
-            stats[0, i] = lo
-            stats[1, i] = hi
-            stats[2, i] = mean
             _nb_icgn_target(cf, i, ref, out, order, max_iter, tol, tmp)
+        stats[0, i] = lo
+        stats[1, i] = hi
+        stats[2, i] = mean
+
+
+@_njit_inline
+def _nb_window_stat(image, r0, c0, side):
+    # smallest, largest and mean value of image[r0 : r0 + side, c0 : c0 + side]
+    lo = image[r0, c0]  # in the image's own dtype: 8-bit compares vectorise
+    hi = lo
+    tot = 0.0
+    for r in range(side):
+        line = image[r0 + r, c0 : c0 + side]
+        rt = 0.0
+        for v in line:
+            lo = min(lo, v)
+            hi = max(hi, v)
+            rt += v
+        tot += rt
+    return float(lo), float(hi), tot / (side * side)
 
 
 @_njit_fast
 def _nb_window_stats(image, origin, side):
     n = origin.shape[0]
-    lo = np.empty(n)
-    hi = np.empty(n)
-    mean = np.empty(n)
+    out = np.empty((3, n))
     for i in range(n):
-        r0 = origin[i, 0]
-        c0 = origin[i, 1]
-        a = image[r0, c0]  # in the image's own dtype: 8-bit compares vectorise
-        b = a
-        tot = 0.0
-        for r in range(side):
-            line = image[r0 + r, c0 : c0 + side]
-            rt = 0.0
-            for v in line:
-                a = min(a, v)
-                b = max(b, v)
-                rt += v
-            tot += rt
-        lo[i] = a
-        hi[i] = b
-        mean[i] = tot / (side * side)
-    return lo, hi, mean
+        out[0, i], out[1, i], out[2, i] = _nb_window_stat(image, origin[i, 0], origin[i, 1], side)
+    return out[0], out[1], out[2]
 
 
 class _Compiled(NamedTuple):
