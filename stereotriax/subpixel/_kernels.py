@@ -104,6 +104,7 @@ class _Scratch(NamedTuple):
     hp: np.ndarray
     bp: np.ndarray
     bs: np.ndarray
+    bt: np.ndarray
     tm: np.ndarray
     hr: np.ndarray
     br: np.ndarray
@@ -251,6 +252,17 @@ def _nb_quintic(t):
 
 
 @_njit_inline
+def _nb_matmul6(a, b, out):
+    # out = a b for (6, 6) matrices, no allocation
+    for r in range(6):
+        for q in range(6):
+            s = 0.0
+            for c in range(6):
+                s += a[r, c] * b[c, q]
+            out[r, q] = s
+
+
+@_njit_inline
 def _nb_solve6(a, b, x):
     # x = a^-1 b for a (6, 6) system, Gaussian elimination with partial pivoting (a, b
     # are overwritten); no allocation, unlike np.linalg.solve
@@ -379,18 +391,12 @@ def _nb_point_sums(interp, src, pts, kend, skip_unused, warp):
 
 @_njit
 def _nb_scratch():
+    v, m = 6, (6, 6)
     return _Scratch(
-        np.empty(6),
-        np.empty(6),
-        np.empty((6, 6)),
-        np.empty(6),
-        np.empty((6, 6)),
-        np.empty((6, 6)),
-        np.empty((6, 6)),
-        np.empty(6),
-        np.empty(6),
-        np.empty(6),
-    )
+        jg=np.empty(v), jgs=np.empty(v), hp=np.empty(m), bp=np.empty(v), bs=np.empty(m),
+        bt=np.empty(m), tm=np.empty(m), hr=np.empty(m), br=np.empty(v), y=np.empty(v),
+        dp=np.empty(v),
+    )  # fmt: skip
 
 
 @_njit_inline
@@ -427,7 +433,7 @@ def _nb_gn_step(i, ref, out, tmp, sums, m, rad, tol):
     fnorm, jsum, hess, jsum_s, jf = ref.fnorm, ref.jsum, ref.hess, ref.jsum_s, ref.jf
     basis, scale, keep = ref.basis, ref.scale, ref.keep
     p, status, zncc = out.p, out.status, out.zncc
-    jg, jgs, hp, bp, bs, tm = tmp.jg, tmp.jgs, tmp.hp, tmp.bp, tmp.bs, tmp.tm
+    jg, jgs, hp, bp, bs, bt, tm = tmp.jg, tmp.jgs, tmp.hp, tmp.bp, tmp.bs, tmp.bt, tmp.tm
     hr, br, y, dp = tmp.hr, tmp.br, tmp.y, tmp.dp
     gn2 = sgg - sg * sg / sw
     if not gn2 > 1e-18:
@@ -448,21 +454,12 @@ def _nb_gn_step(i, ref, out, tmp, sums, m, rad, tol):
         bp[a] = jf[i, a] - (ta * sfg + ua * sf)
     # truncated solve in the scaled eigenbasis of the reference Hessian:
     # hr = Bs^T hp Bs, br = Bs^T bp with Bs = diag(1 / scale) basis
+    _nb_matmul6(hp, bs, tm)
+    _nb_matmul6(bt, tm, hr)
     for a in range(6):
-        for b in range(6):
-            s = 0.0
-            for c in range(6):
-                s += hp[a, c] * bs[c, b]
-            tm[a, b] = s
-    for a in range(6):
-        for b in range(6):
-            s = 0.0
-            for c in range(6):
-                s += bs[c, a] * tm[c, b]
-            hr[a, b] = s
         s = 0.0
         for c in range(6):
-            s += bs[c, a] * bp[c]
+            s += bt[a, c] * bp[c]
         br[a] = s
     for a in range(6):
         if not keep[i, a]:
@@ -521,7 +518,7 @@ def _nb_icgn_target(cf, i, ref, out, order, max_iter, tol, tmp):
     rel, xi, eta, wt, f, jac = ref.rel, ref.xi, ref.eta, ref.weight, ref.f, ref.jac
     sgrad = ref.sgrad
     p, status, n_iter = out.p, out.status, out.n_iter
-    jg, jgs, bs = tmp.jg, tmp.jgs, tmp.bs
+    jg, jgs, bs, bt = tmp.jg, tmp.jgs, tmp.bs, tmp.bt
     h, w = cf.shape
     kk = xi.shape[1]
     half = order // 2
@@ -533,6 +530,7 @@ def _nb_icgn_target(cf, i, ref, out, order, max_iter, tol, tmp):
     for a in range(6):
         for b in range(6):
             bs[a, b] = ref.basis[i, a, b] / ref.scale[i, a]
+            bt[b, a] = bs[a, b]
     rad = max(np.sqrt(r2max), 1.0)  # as icgn's NumPy path
     cfl = cf.reshape(h * w)
     uw = np.uint64(w)
