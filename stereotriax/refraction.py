@@ -610,6 +610,55 @@ def _trace_pixels(self, camera, uv) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return self.trace(*_camera_rays(camera, uv))
 
 
+def _project(
+    self, camera, xyz, *, tol: float = 1e-6, max_iter: int = 20
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels of points in the water, seen through the wall or the window.
+
+    The inverse of :meth:`trace_pixels`: the ray traced back from each returned pixel
+    passes through its point.
+
+    Parameters
+    ----------
+    camera : PinholeCamera
+        A camera on the air side (outside a cell's outer cylinder).
+    xyz : (..., 3) array_like
+        Points in the water (inside a cell's inner cylinder, beyond a window's glass),
+        mm. NaN allowed.
+    tol : float, optional
+        Convergence tolerance on the pixel step (default 1e-6 px).
+    max_iter : int, optional
+        Iteration limit (typically 3-5 are used).
+
+    Returns
+    -------
+    uv : (..., 2) ndarray
+        Pixels ``(u, v)``; NaN where the status is not ok.
+    status : (...,) int8 ndarray
+        ``STATUS["ray"]``: ``ok``; ``missed_cell`` for points not in the water or
+        behind the camera; ``not_converged`` (also for points that no ray from the
+        camera reaches: near a cell's side walls, beyond the view the cell's lens
+        effect leaves); ``invalid_input`` for NaN.
+
+    Raises
+    ------
+    GeometryError
+        If the camera centre is not on the air side (inside a cell's outer cylinder,
+        on the water side of a window).
+
+    Notes
+    -----
+    Forward projection has no closed form; Newton's method on the two normalised
+    image coordinates from the pinhole guess (:doc:`/algorithms`, "Refraction"), see
+    ``_solve_project``.
+    """
+    _, _, centre, _, _ = _camera_frame(camera)
+    self._check_camera_side(centre)
+    return _project_points(
+        self._medium, camera, xyz, self._not_in_water, tol=tol, max_iter=max_iter
+    )
+
+
 def _from_dict(cls, d: dict[str, Any]):
     """Rebuild from :meth:`to_dict` output (unknown keys raise ``TypeError``)."""
     return cls(**d)
@@ -690,6 +739,7 @@ class RefractiveCell:
     axis_direction: tuple[float, float, float] = (0.0, 1.0, 0.0)
 
     trace_pixels = _trace_pixels
+    project = _project
     from_dict = classmethod(_from_dict)
     to_dict = _to_dict
 
@@ -776,52 +826,15 @@ class RefractiveCell:
         """
         return _chunked_trace(self._medium, origins, directions)
 
-    def project(
-        self, camera, xyz, *, tol: float = 1e-6, max_iter: int = 20
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Pixels of points in the water, seen through the wall.
-
-        Parameters
-        ----------
-        camera : PinholeCamera
-            A camera outside the cell.
-        xyz : (..., 3) array_like
-            Points inside the inner cylinder (in the water), mm. NaN allowed.
-        tol : float, optional
-            Convergence tolerance on the pixel step (default 1e-6 px).
-        max_iter : int, optional
-            Iteration limit (typically 3-5 are used).
-
-        Returns
-        -------
-        uv : (..., 2) ndarray
-            Pixels ``(u, v)``; NaN where the status is not ok.
-        status : (...,) int8 ndarray
-            ``STATUS["ray"]``: ``ok``; ``missed_cell`` for points outside the inner
-            radius or behind the camera; ``not_converged`` (also for points that no
-            ray from the camera reaches: near the side walls, beyond the view the
-            cell's lens effect leaves); ``invalid_input`` for NaN.
-
-        Raises
-        ------
-        GeometryError
-            If the camera centre is inside the outer cylinder.
-
-        Notes
-        -----
-        Forward projection has no closed form; Newton's method on the two normalised
-        image coordinates from the pinhole guess (:doc:`/algorithms`), see
-        ``_solve_project``. The ray traced back from the returned pixel passes
-        through the point.
-        """
-        _, _, centre, _, _ = _camera_frame(camera)
+    def _check_camera_side(self, centre: np.ndarray) -> None:
         if float(self.radial_distance(centre)) <= self.outer_radius:
             raise GeometryError(
                 f"the camera centre {centre.round(3).tolist()} is inside the cell's outer "
                 f"cylinder (radius {self.outer_radius} mm); move the camera or fix the cell axis"
             )
-        outside = lambda X: self.radial_distance(X) >= self.inner_radius  # noqa: E731
-        return _project_points(self._medium, camera, xyz, outside, tol=tol, max_iter=max_iter)
+
+    def _not_in_water(self, xyz: np.ndarray) -> np.ndarray:
+        return self.radial_distance(xyz) >= self.inner_radius
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -862,6 +875,7 @@ class FlatWindow:
     n_water: float = 1.33
 
     trace_pixels = _trace_pixels
+    project = _project
     from_dict = classmethod(_from_dict)
     to_dict = _to_dict
 
@@ -915,44 +929,12 @@ class FlatWindow:
         """
         return _chunked_trace(self._medium, origins, directions)
 
-    def project(
-        self, camera, xyz, *, tol: float = 1e-6, max_iter: int = 20
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Pixels of points in the water seen through the window.
-
-        Parameters
-        ----------
-        camera : PinholeCamera
-            A camera on the air side.
-        xyz : (..., 3) array_like
-            Points on the water side (depth beyond the glass), mm. NaN allowed.
-        tol : float, optional
-            Convergence tolerance on the pixel step (default 1e-6 px).
-        max_iter : int, optional
-            Iteration limit.
-
-        Returns
-        -------
-        uv : (..., 2) ndarray
-            Pixels; NaN where the status is not ok.
-        status : (...,) int8 ndarray
-            ``STATUS["ray"]``: ``missed_cell`` for points not beyond the glass or
-            behind the camera; ``not_converged``; ``invalid_input``.
-
-        Raises
-        ------
-        GeometryError
-            If the camera centre is not on the air side.
-
-        Notes
-        -----
-        The same Newton solve as :meth:`RefractiveCell.project` (``_solve_project``).
-        """
-        _, _, centre, _, _ = _camera_frame(camera)
+    def _check_camera_side(self, centre: np.ndarray) -> None:
         if float(self.depth(centre)) >= 0.0:
             raise GeometryError(
                 f"the camera centre {centre.round(3).tolist()} is not on the air side of "
                 "the window; flip `normal` so that it points toward the camera"
             )
-        outside = lambda X: self.depth(X) <= self.thickness  # noqa: E731
-        return _project_points(self._medium, camera, xyz, outside, tol=tol, max_iter=max_iter)
+
+    def _not_in_water(self, xyz: np.ndarray) -> np.ndarray:
+        return self.depth(xyz) <= self.thickness
