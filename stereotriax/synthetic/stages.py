@@ -27,21 +27,12 @@ Mechanics
 
 Common keyword options of the generators
 ----------------------------------------
-``case`` : {"NL", "L", "uniform"}
-    End condition: Case NL, non-lubricated, deforms as :class:`Barrelling`
-    (``nl_model="barrelling"``: uniform axial strain, radial strain dying away toward
-    the platens) or :class:`SliceBarrelling` (``nl_model="slice"``: axial strain also
-    concentrated at mid-height); Case L, lubricated, deforms uniformly with the axis
-    drifting (:class:`Lubricated`, ``drift`` mm per unit axial strain toward
-    ``drift_angle``, default Front-Right); "uniform" is :class:`HomogeneousStrain`.
+Every generator takes the options of :class:`StageSetup` (specimen size and axis,
+end condition, apparatus, log noise) as keywords, besides its own:
+
 ``end_ratio``
-    Strain at the platens over strain at mid-height for Case NL.
-``height``, ``radius``, ``axis``
-    Specimen size and axis position ``(x0, z0)`` at the stage start, mm.
-``apparatus`` : :class:`Apparatus`
-    Bedding, compliance, back pressure and log noise levels.
-``rng`` : numpy.random.Generator or None
-    Noise on the log; None gives a noise-free log.
+    Strain at the platens over strain at mid-height for Case NL (its default differs
+    by generator: 0 for the undrained stages, 0.3 for the drained ones).
 ``name`` : str
     Stage name stored in the attributes.
 
@@ -59,8 +50,11 @@ Generator is passed, is Gaussian with the apparatus resolutions.
 
 from __future__ import annotations
 
+import difflib
+import inspect
 import math
 from dataclasses import dataclass
+from typing import TypedDict, Unpack
 
 import numpy as np
 import xarray as xr
@@ -68,6 +62,7 @@ import xarray as xr
 from .. import vocabulary
 from .._validation import check_choice
 from .deform import (
+    FRONT_RIGHT,
     Barrelling,
     Deformation,
     HomogeneousStrain,
@@ -85,6 +80,7 @@ __all__ = [
     "Frozen",
     "ModifiedHyperbola",
     "Stage",
+    "StageSetup",
     "creep",
     "ground_truth",
     "isotropic",
@@ -244,6 +240,92 @@ class Apparatus:
         return self.compliance * np.asarray(load, dtype=np.float64)
 
 
+class StageSetup(TypedDict, total=False):
+    """The options every stage generator takes as keywords, besides its own.
+
+    A plain dict of keywords (``StageSetup(case="NL", rng=rng)`` is
+    ``{"case": "NL", "rng": rng}``): pass it as ``**setup`` to any generator, or the
+    keywords one by one. A key not given takes the default below.
+
+    Parameters
+    ----------
+    height, radius : float
+        Specimen size at the stage start, mm (default 150 and 37.5).
+    axis : tuple of float
+        Axis position ``(x0, z0)`` at the stage start, mm (default ``(0, 0)``).
+    case : {"NL", "L", "uniform"}
+        End condition (default "L"). Case NL, non-lubricated, deforms as
+        :class:`Barrelling` (``nl_model="barrelling"``: uniform axial strain, radial
+        strain dying away toward the platens) or :class:`SliceBarrelling`
+        (``nl_model="slice"``: axial strain also concentrated at mid-height); Case L,
+        lubricated, deforms uniformly with the axis drifting (:class:`Lubricated`);
+        "uniform" is :class:`HomogeneousStrain`.
+    nl_model : {"barrelling", "slice"}
+        Model of Case NL (default "barrelling").
+    drift : float
+        Case L axis drift, mm per unit axial strain (default 10).
+    drift_angle : float or None
+        Direction of the drift, rad (default None: Front-Right, as :class:`Lubricated`).
+    apparatus : Apparatus or None
+        Bedding, compliance, back pressure and log noise levels (default None:
+        ``Apparatus()``).
+    rng : numpy.random.Generator or None
+        Noise on the log; None (the default) gives a noise-free log.
+    """
+
+    height: float
+    radius: float
+    axis: tuple[float, float]
+    case: str
+    nl_model: str
+    drift: float
+    drift_angle: float | None
+    apparatus: Apparatus | None
+    rng: np.random.Generator | None
+
+
+_SETUP_DEFAULTS: StageSetup = {
+    "height": 150.0,
+    "radius": 37.5,
+    "axis": (0.0, 0.0),
+    "case": "L",
+    "nl_model": "barrelling",
+    "drift": 10.0,
+    "drift_angle": None,
+    "apparatus": None,
+    "rng": None,
+}
+
+
+def _stage_setup(caller, options) -> StageSetup:
+    """``options`` checked and completed: every key of :class:`StageSetup` set.
+
+    The one place the common options get their defaults and checks; an unknown key
+    raises a TypeError naming ``caller`` (the generator) and the valid keywords.
+    """
+    valid = list(StageSetup.__annotations__)
+    unknown = [k for k in options if k not in valid]
+    if unknown:
+        own = [k for k in inspect.signature(caller).parameters if k != "setup"]
+        close = difflib.get_close_matches(unknown[0], own + valid, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise TypeError(
+            f"{caller.__name__}() got an unexpected keyword argument {unknown[0]!r}{hint}; "
+            f"it takes {own} and the stage options {valid} (see StageSetup)"
+        )
+    s: StageSetup = {**_SETUP_DEFAULTS, **options}
+    check_choice("case", s["case"], CASES)
+    check_choice("nl_model", s["nl_model"], NL_MODELS)
+    if s["apparatus"] is None:
+        s["apparatus"] = Apparatus()
+    if s["drift_angle"] is None:
+        s["drift_angle"] = FRONT_RIGHT
+    rng = s["rng"]
+    if rng is not None and not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator or None; got {type(rng)}")
+    return s
+
+
 @dataclass(frozen=True, kw_only=True)
 class Frozen(Deformation):
     """A deformation held at a fixed time: ``Frozen(d, t_end)(xyz, t) = d(xyz, t_end)``."""
@@ -321,21 +403,17 @@ def _global_eps_r(eps_a, eps_v):
     return 1.0 - np.sqrt((1.0 - eps_v) / (1.0 - eps_a))
 
 
-def _deformation(
-    case, times, eps_a, eps_v, eps_r, *, height, drift, drift_angle, end_ratio, axis, nl_model
-):
-    check_choice("case", case, CASES)
-    check_choice("nl_model", nl_model, NL_MODELS)
+def _deformation(times, eps_a, eps_v, eps_r, setup: StageSetup, *, end_ratio):
+    case, axis = setup["case"], setup["axis"]
     ea = TimeSeries(times, eps_a)
     if case == "NL":
-        cls = Barrelling if nl_model == "barrelling" else SliceBarrelling
-        return cls(
-            eps_a=ea, eps_v=TimeSeries(times, eps_v), height=height, end_ratio=end_ratio, axis=axis
-        )
+        cls = Barrelling if setup["nl_model"] == "barrelling" else SliceBarrelling
+        ev = TimeSeries(times, eps_v)
+        return cls(eps_a=ea, eps_v=ev, height=setup["height"], end_ratio=end_ratio, axis=axis)
     er = TimeSeries(times, eps_r)
     if case == "L":
-        kw = {} if drift_angle is None else {"drift_angle": drift_angle}
-        return Lubricated(eps_a=ea, eps_r=er, drift=drift, axis=axis, **kw)
+        drift, angle = setup["drift"], setup["drift_angle"]
+        return Lubricated(eps_a=ea, eps_r=er, drift=drift, drift_angle=angle, axis=axis)
     return HomogeneousStrain(eps_a=ea, eps_r=er, axis=axis)
 
 
@@ -358,8 +436,6 @@ def _log_dataset(
         "pore_pressure": pore,
     }
     if rng is not None:
-        if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng must be a numpy.random.Generator or None; got {type(rng)}")
         sig = {
             "axial_load": apparatus.load_noise,
             "ram_displacement": apparatus.ram_noise,
@@ -388,27 +464,12 @@ def _log_dataset(
     return log_ds
 
 
-def _build(
-    name,
-    times,
-    eps_a,
-    eps_v,
-    q,
-    p_eff,
-    cell,
-    pore,
-    *,
-    height,
-    radius,
-    apparatus,
-    rng,
-    case,
-    drift,
-    drift_angle,
-    end_ratio,
-    axis,
-    nl_model,
-):
+def _build(name, times, eps_a, eps_v, q, p_eff, cell, pore, setup: StageSetup, *, end_ratio):
+    """The :class:`Stage` of true ``eps_a``, ``eps_v``, ``q``, ``p_eff``, ``cell``, ``pore``.
+
+    ``setup`` is complete (:func:`_stage_setup`); ``end_ratio`` as the generators.
+    """
+    height, radius, apparatus = setup["height"], setup["radius"], setup["apparatus"]
     times = np.asarray(times, dtype=np.float64)
     eps_r = _global_eps_r(eps_a, eps_v)
     area0 = math.pi * radius**2
@@ -435,21 +496,9 @@ def _build(
     )
     log_ds = _log_dataset(
         name, times, coords, load, ram, volume, cell, pore,
-        apparatus=apparatus, rng=rng, height=height, area0=area0, volume0=volume0,
+        apparatus=apparatus, rng=setup["rng"], height=height, area0=area0, volume0=volume0,
     )  # fmt: skip
-    deformation = _deformation(
-        case,
-        times,
-        eps_a,
-        eps_v,
-        eps_r,
-        height=height,
-        drift=drift,
-        drift_angle=drift_angle,
-        end_ratio=end_ratio,
-        axis=axis,
-        nl_model=nl_model,
-    )
+    deformation = _deformation(times, eps_a, eps_v, eps_r, setup, end_ratio=end_ratio)
     return Stage(
         name=name,
         times=times,
@@ -484,29 +533,22 @@ def small_strain_cycles(
     photo_interval: float = 5.0,
     p_eff: float = 250.0,
     skempton_A: float = 1.0 / 3.0,
-    height: float = 150.0,
-    radius: float = 37.5,
-    case: str = "L",
-    drift: float = 10.0,
-    drift_angle: float | None = None,
     end_ratio: float = 0.0,
-    axis: tuple[float, float] = (0.0, 0.0),
-    nl_model: str = "barrelling",
-    apparatus: Apparatus | None = None,
-    rng: np.random.Generator | None = None,
     name: str = "small_strain_cycles",
+    **setup: Unpack[StageSetup],
 ) -> Stage:
     """Undrained axial loading/unloading cycles (paper stages (i) and (v)).
 
     ``eps_a(t)`` is a triangle wave from 0 to ``amplitude`` and back at ``rate``
     (1/s; paper 0.2 %/h, 0.05 %: 1800 s a cycle, 360 photos at 5 s). ``q`` follows
     :func:`masing_response`; ``skempton_A = 1/3`` (isotropic elastic) keeps ``p'``
-    constant. Other options: see the module docstring.
+    constant. Other options: :class:`StageSetup`.
 
     Returns
     -------
     Stage
     """
+    setup = _stage_setup(small_strain_cycles, setup)
     if amplitude <= 0 or rate <= 0 or n_cycles < 1:
         raise ValueError("amplitude and rate must be positive and n_cycles >= 1")
     half = amplitude / rate
@@ -521,7 +563,7 @@ def small_strain_cycles(
     keep = np.isin(dense, photos)
     eps_a, q = eps_dense[keep], q_dense[keep]
     eps_v = np.zeros_like(eps_a)
-    app = apparatus or Apparatus()
+    app = setup["apparatus"]
     pore = app.back_pressure + skempton_A * q
     p = p_eff + q / 3.0 - skempton_A * q
     return _build(
@@ -533,16 +575,8 @@ def small_strain_cycles(
         p,
         app.back_pressure + p_eff,
         pore,
-        height=height,
-        radius=radius,
-        apparatus=app,
-        rng=rng,
-        case=case,
-        drift=drift,
-        drift_angle=drift_angle,
+        setup,
         end_ratio=end_ratio,
-        axis=axis,
-        nl_model=nl_model,
     )
 
 
@@ -554,28 +588,21 @@ def monotonic_undrained(
     intervals: tuple[tuple[float, float], ...] = ((0.01, 30.0), (0.15, 600.0)),
     p_eff: float = 250.0,
     skempton_A: float = 0.6,
-    height: float = 150.0,
-    radius: float = 37.5,
-    case: str = "L",
-    drift: float = 10.0,
-    drift_angle: float | None = None,
     end_ratio: float = 0.0,
-    axis: tuple[float, float] = (0.0, 0.0),
-    nl_model: str = "barrelling",
-    apparatus: Apparatus | None = None,
-    rng: np.random.Generator | None = None,
     name: str = "monotonic_undrained",
+    **setup: Unpack[StageSetup],
 ) -> Stage:
     """Undrained axial compression at constant rate (paper stage (vi)).
 
     ``intervals`` lists ``(strain up to, photo interval s)``: the paper's 30 s below
     1 % (200 photos) and 10 min to 15 % (140 photos) at 0.6 %/h. Volume is constant;
-    pore pressure rises by ``skempton_A * q``. Other options: see the module docstring.
+    pore pressure rises by ``skempton_A * q``. Other options: :class:`StageSetup`.
 
     Returns
     -------
     Stage
     """
+    setup = _stage_setup(monotonic_undrained, setup)
     if eps_max <= 0 or rate <= 0:
         raise ValueError("eps_max and rate must be positive")
     t_parts = [np.zeros(1)]
@@ -592,7 +619,7 @@ def monotonic_undrained(
     times = np.concatenate(t_parts)
     eps_a = rate * times
     q = law.q(eps_a)
-    app = apparatus or Apparatus()
+    app = setup["apparatus"]
     p = p_eff + q / 3.0 - skempton_A * q
     return _build(
         name,
@@ -603,16 +630,8 @@ def monotonic_undrained(
         p,
         app.back_pressure + p_eff,
         app.back_pressure + skempton_A * q,
-        height=height,
-        radius=radius,
-        apparatus=app,
-        rng=rng,
-        case=case,
-        drift=drift,
-        drift_angle=drift_angle,
+        setup,
         end_ratio=end_ratio,
-        axis=axis,
-        nl_model=nl_model,
     )
 
 
@@ -640,17 +659,9 @@ def isotropic(
     kappa: float = 0.02,
     e0: float = 1.04,
     strain_ratio: float = 1.3,
-    height: float = 150.0,
-    radius: float = 37.5,
-    case: str = "L",
-    drift: float = 10.0,
-    drift_angle: float | None = None,
     end_ratio: float = 0.3,
-    axis: tuple[float, float] = (0.0, 0.0),
-    nl_model: str = "barrelling",
-    apparatus: Apparatus | None = None,
-    rng: np.random.Generator | None = None,
     name: str | None = None,
+    **setup: Unpack[StageSetup],
 ) -> Stage:
     """Drained isotropic compression or swelling (paper stages (ii) and (iv)).
 
@@ -659,12 +670,13 @@ def isotropic(
     ``eps_v = slope / (1 + e0) ln(p'/p_start)``, slope ``lambda_`` in compression and
     ``kappa`` in swelling. ``strain_ratio = eps_r / eps_a`` (the paper saw horizontal
     strains greater than axial, so > 1); 1 gives ``eps_a = eps_r``
-    (``~eps_v / 3``). ``q = 0``.
+    (``~eps_v / 3``). ``q = 0``. Other options: :class:`StageSetup`.
 
     Returns
     -------
     Stage
     """
+    setup = _stage_setup(isotropic, setup)
     if p_start <= 0 or p_end <= 0 or p_start == p_end or rate <= 0:
         raise ValueError("need positive p_start != p_end and a positive rate (kPa/s)")
     if strain_ratio <= 0:
@@ -674,7 +686,7 @@ def isotropic(
     slope = lambda_ if p_end > p_start else kappa
     eps_v = slope / (1.0 + e0) * np.log(p / p_start)
     eps_a = _axial_from_volumetric(eps_v, strain_ratio)
-    app = apparatus or Apparatus()
+    app = setup["apparatus"]
     return _build(
         name or ("isotropic_compression" if p_end > p_start else "isotropic_swelling"),
         times,
@@ -684,16 +696,8 @@ def isotropic(
         p,
         app.back_pressure + p,
         app.back_pressure,
-        height=height,
-        radius=radius,
-        apparatus=app,
-        rng=rng,
-        case=case,
-        drift=drift,
-        drift_angle=drift_angle,
+        setup,
         end_ratio=end_ratio,
-        axis=axis,
-        nl_model=nl_model,
     )
 
 
@@ -706,30 +710,24 @@ def creep(
     t_ref: float = 3600.0,
     e0: float = 0.95,
     strain_ratio: float = 1.3,
-    height: float = 150.0,
-    radius: float = 37.5,
-    case: str = "L",
-    drift: float = 10.0,
-    drift_angle: float | None = None,
     end_ratio: float = 0.3,
-    axis: tuple[float, float] = (0.0, 0.0),
-    nl_model: str = "barrelling",
-    apparatus: Apparatus | None = None,
-    rng: np.random.Generator | None = None,
     name: str = "creep",
+    **setup: Unpack[StageSetup],
 ) -> Stage:
     """Drained creep at constant ``p'`` (paper stage (iii), 2,700 min).
 
     ``eps_v = c_alpha / (1 + e0) log10(1 + t / t_ref)``, split as in :func:`isotropic`.
+    Other options: :class:`StageSetup`.
 
     Returns
     -------
     Stage
     """
+    setup = _stage_setup(creep, setup)
     times = _times(duration, photo_interval)
     eps_v = c_alpha / (1.0 + e0) * np.log10(1.0 + times / t_ref)
     eps_a = _axial_from_volumetric(eps_v, strain_ratio)
-    app = apparatus or Apparatus()
+    app = setup["apparatus"]
     return _build(
         name,
         times,
@@ -739,36 +737,22 @@ def creep(
         np.full(times.shape, float(p_eff)),
         app.back_pressure + p_eff,
         app.back_pressure,
-        height=height,
-        radius=radius,
-        apparatus=app,
-        rng=rng,
-        case=case,
-        drift=drift,
-        drift_angle=drift_angle,
+        setup,
         end_ratio=end_ratio,
-        axis=axis,
-        nl_model=nl_model,
     )
 
 
 def paper_programme(
-    *,
-    case: str = "L",
-    photo_scale: float = 1.0,
-    apparatus: Apparatus | None = None,
-    rng: np.random.Generator | None = None,
-    height: float = 150.0,
-    radius: float = 37.5,
-    nl_model: str = "barrelling",
+    *, photo_scale: float = 1.0, **setup: Unpack[StageSetup]
 ) -> list[tuple[Stage, Deformation]]:
     """The paper's stages (i)-(vi), chained.
 
     Parameters
     ----------
-    case : {"NL", "L", "uniform"}
     photo_scale : float
         Multiplies every photo interval (e.g. 10 for a quick, sparse programme).
+    **setup
+        :class:`StageSetup` of the first stage (``case``, ``rng``, ...), shared by all.
 
     Stages after a lubricated stage act about the drifted axis; each stage's
     ``height``/``radius`` are the previous stage's end values.
@@ -781,10 +765,8 @@ def paper_programme(
         ``ground_truth(specimen, cumulative, stage.times)`` gives absolute positions.
         Each stage's own strains and log are relative to its start, as in the paper.
     """
-    check_choice("case", case, CASES)
-    app = apparatus or Apparatus()
+    setup = _stage_setup(paper_programme, setup)
     ps = float(photo_scale)
-    common = {"case": case, "apparatus": app, "rng": rng, "nl_model": nl_model}
     specs = [
         (
             small_strain_cycles,
@@ -835,9 +817,10 @@ def paper_programme(
     ]
     out = []
     previous: list[Deformation] = []
-    h, r, axis = height, radius, np.zeros(2)
+    h, r, axis = setup["height"], setup["radius"], np.asarray(setup["axis"], dtype=np.float64)
     for fn, kw in specs:
-        stage = fn(height=h, radius=r, axis=(float(axis[0]), float(axis[1])), **common, **kw)
+        start = {"height": h, "radius": r, "axis": (float(axis[0]), float(axis[1]))}
+        stage = fn(**kw, **{**setup, **start})
         cumulative = compose(*previous, stage.deformation) if previous else stage.deformation
         out.append((stage, cumulative))
         previous.append(stage.final())
