@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import Unpack
 
 import numpy as np
 import xarray as xr
@@ -27,7 +28,7 @@ from .. import vocabulary
 from .._validation import check_choice
 from .deform import Deformation, Lubricated
 from .specimen import FACE_THETA
-from .stages import Apparatus, Stage, creep, isotropic
+from .stages import Stage, StageSetup, _stage_setup, creep, isotropic
 
 __all__ = [
     "PAPER_PRECISION",
@@ -323,7 +324,8 @@ PAPER_VOID_RATIO: dict[str, tuple[float, float]] = {"NL": (1.038, 0.914), "L": (
 
 
 def consolidation_swelling(
-    case: str = "L",
+    case: str | None = None,
+    /,
     *,
     photo_scale: float = 1.0,
     e0: float | None = None,
@@ -332,40 +334,39 @@ def consolidation_swelling(
     c_alpha: float = 0.004,
     strain_ratio: float = 1.3,
     end_ratio: float = 0.3,
-    drift: float = 10.0,
-    height: float = 150.0,
-    radius: float = 37.5,
-    apparatus: Apparatus | None = None,
-    rng: np.random.Generator | None = None,
+    **setup: Unpack[StageSetup],
 ) -> Stage:
     """The paper's stages (ii) compression to 300 kPa, (iii) creep, (iv) swelling to 250.
 
     Parameters
     ----------
-    case : {"NL", "L", "uniform"}
-        End condition (see :mod:`~stereotriax.synthetic.stages`).
+    case : {"NL", "L", "uniform"}, optional
+        End condition, by position or as the keyword of ``setup`` (default "L").
     photo_scale : float
         Multiplies the photo intervals (600 s, 1800 s, 600 s).
     e0, lambda_ : float, optional
         Void ratio at the start and compression slope; default from the paper's
         Table 3 void ratios of ``case`` (70 -> 250 kPa), so that the synthetic
         volumetric strain of the three stages matches the paper's.
-    kappa, c_alpha, strain_ratio, end_ratio, drift : float
-        Swelling slope, creep coefficient, ``eps_r / eps_a``, Case NL end ratio,
-        Case L axis drift (mm per unit axial strain).
-    height, radius : float
-        Specimen size at the start, mm.
-    apparatus, rng
-        As the stage generators.
+    kappa, c_alpha, strain_ratio, end_ratio : float
+        Swelling slope, creep coefficient, ``eps_r / eps_a``, Case NL end ratio.
+    **setup
+        :class:`~stereotriax.synthetic.stages.StageSetup` of the first stage
+        (``height``, ``radius``, ``drift``, ``apparatus``, ``rng``, ...), shared by the
+        three.
 
     Returns
     -------
     Stage
         :func:`chain` of the three stages; ``truth["stage"]`` is 0, 1, 2.
     """
-    check_choice("case", case, ("NL", "L", "uniform"))
+    if case is not None:
+        if "case" in setup:
+            raise TypeError("consolidation_swelling() got case both by position and as a keyword")
+        setup = {**setup, "case": case}
+    setup = _stage_setup(consolidation_swelling, setup)
     ev_paper = None
-    e_paper = PAPER_VOID_RATIO.get(case, PAPER_VOID_RATIO["L"])
+    e_paper = PAPER_VOID_RATIO.get(setup["case"], PAPER_VOID_RATIO["L"])
     if e0 is None:
         e0 = e_paper[0]
     if lambda_ is None:
@@ -373,23 +374,15 @@ def consolidation_swelling(
         creep_ev = c_alpha / (1 + e0) * math.log10(1 + 2700 * 60 / 3600)
         swell_ev = kappa / (1 + e0) * math.log(300 / 250)
         lambda_ = (ev_paper - creep_ev + swell_ev) * (1 + e0) / math.log(300 / 70)
-    app = apparatus or Apparatus()
-    common = {
-        "case": case,
-        "strain_ratio": strain_ratio,
-        "end_ratio": end_ratio,
-        "drift": drift,
-        "apparatus": app,
-        "rng": rng,
-    }
+    common = {**setup, "strain_ratio": strain_ratio, "end_ratio": end_ratio}
 
-    def iso(p_start, p_end, e, name, **where):  # stages (ii) and (iv)
+    def iso(p_start, p_end, e, name, **start):  # stages (ii) and (iv)
         return isotropic(
             p_start=p_start, p_end=p_end, photo_interval=600.0 * photo_scale,
-            lambda_=lambda_, kappa=kappa, e0=e, name=name, **where, **common,
+            lambda_=lambda_, kappa=kappa, e0=e, name=name, **{**common, **start},
         )  # fmt: skip
 
-    s2 = iso(70.0, 300.0, e0, "(ii) compression", height=height, radius=radius)
+    s2 = iso(70.0, 300.0, e0, "(ii) compression")
 
     def nxt(prev: Stage):
         axis = np.asarray(getattr(prev.deformation, "axis", (0.0, 0.0)), dtype=np.float64)
@@ -408,12 +401,12 @@ def consolidation_swelling(
         c_alpha=c_alpha,
         e0=e1,
         name="(iii) creep",
-        **nxt(s2),
-        **common,
+        **{**common, **nxt(s2)},
     )
     e2 = e1 - (1 + e1) * float(s3.truth["eps_v"].values[-1])
     s4 = iso(300.0, 250.0, e2, "(iv) swelling", **nxt(s3))
-    out = chain([s2, s3, s4], name=f"(ii)-(iv) consolidation, creep, swelling, Case {case}")
+    label = f"(ii)-(iv) consolidation, creep, swelling, Case {setup['case']}"
+    out = chain([s2, s3, s4], name=label)
     out.truth.attrs["e0"] = float(e0)
     out.truth.attrs["lambda"] = float(lambda_)
     return out
