@@ -28,7 +28,7 @@ from .. import vocabulary
 from .._validation import check_choice
 from .deform import Deformation, Lubricated
 from .specimen import FACE_THETA
-from .stages import Stage, StageSetup, _stage_setup, creep, isotropic
+from .stages import _DRAINED_DEFAULTS, DrainedSetup, Stage, _stage_setup, creep, isotropic
 
 __all__ = [
     "PAPER_PRECISION",
@@ -332,9 +332,7 @@ def consolidation_swelling(
     lambda_: float | None = None,
     kappa: float = 0.02,
     c_alpha: float = 0.004,
-    strain_ratio: float = 1.3,
-    end_ratio: float = 0.3,
-    **setup: Unpack[StageSetup],
+    **setup: Unpack[DrainedSetup],
 ) -> Stage:
     """The paper's stages (ii) compression to 300 kPa, (iii) creep, (iv) swelling to 250.
 
@@ -348,12 +346,12 @@ def consolidation_swelling(
         Void ratio at the start and compression slope; default from the paper's
         Table 3 void ratios of ``case`` (70 -> 250 kPa), so that the synthetic
         volumetric strain of the three stages matches the paper's.
-    kappa, c_alpha, strain_ratio, end_ratio : float
-        Swelling slope, creep coefficient, ``eps_r / eps_a``, Case NL end ratio.
+    kappa, c_alpha : float
+        Swelling slope and creep coefficient.
     **setup
-        :class:`~stereotriax.synthetic.stages.StageSetup` of the first stage
-        (``height``, ``radius``, ``drift``, ``apparatus``, ``rng``, ...), shared by the
-        three.
+        :class:`~stereotriax.synthetic.stages.DrainedSetup` of the first stage
+        (``height``, ``radius``, ``drift``, ``strain_ratio``, ``end_ratio``,
+        ``apparatus``, ``rng``, ...), shared by the three.
 
     Returns
     -------
@@ -364,7 +362,7 @@ def consolidation_swelling(
         if "case" in setup:
             raise TypeError("consolidation_swelling() got case both by position and as a keyword")
         setup = {**setup, "case": case}
-    setup = _stage_setup(consolidation_swelling, setup)
+    setup = _stage_setup(consolidation_swelling, setup, _DRAINED_DEFAULTS)
     ev_paper = None
     e_paper = PAPER_VOID_RATIO.get(setup["case"], PAPER_VOID_RATIO["L"])
     if e0 is None:
@@ -374,12 +372,11 @@ def consolidation_swelling(
         creep_ev = c_alpha / (1 + e0) * math.log10(1 + 2700 * 60 / 3600)
         swell_ev = kappa / (1 + e0) * math.log(300 / 250)
         lambda_ = (ev_paper - creep_ev + swell_ev) * (1 + e0) / math.log(300 / 70)
-    common = {**setup, "strain_ratio": strain_ratio, "end_ratio": end_ratio}
 
     def iso(p_start, p_end, e, name, **start):  # stages (ii) and (iv)
         return isotropic(
             p_start=p_start, p_end=p_end, photo_interval=600.0 * photo_scale,
-            lambda_=lambda_, kappa=kappa, e0=e, name=name, **{**common, **start},
+            lambda_=lambda_, kappa=kappa, e0=e, name=name, **{**setup, **start},
         )  # fmt: skip
 
     s2 = iso(70.0, 300.0, e0, "(ii) compression")
@@ -401,7 +398,7 @@ def consolidation_swelling(
         c_alpha=c_alpha,
         e0=e1,
         name="(iii) creep",
-        **{**common, **nxt(s2)},
+        **{**setup, **nxt(s2)},
     )
     e2 = e1 - (1 + e1) * float(s3.truth["eps_v"].values[-1])
     s4 = iso(300.0, 250.0, e2, "(iv) swelling", **nxt(s3))

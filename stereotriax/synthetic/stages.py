@@ -77,6 +77,7 @@ __all__ = [
     "CASES",
     "NL_MODELS",
     "Apparatus",
+    "DrainedSetup",
     "Frozen",
     "ModifiedHyperbola",
     "Stage",
@@ -266,6 +267,9 @@ class StageSetup(TypedDict, total=False):
         Case L axis drift, mm per unit axial strain (default 10).
     drift_angle : float or None
         Direction of the drift, rad (default None: Front-Right, as :class:`Lubricated`).
+    end_ratio : float
+        Case NL strain at the platens over strain at mid-height (default 0; 0.3 for
+        the drained stages, see :class:`DrainedSetup`).
     apparatus : Apparatus or None
         Bedding, compliance, back pressure and log noise levels (default None:
         ``Apparatus()``).
@@ -280,8 +284,24 @@ class StageSetup(TypedDict, total=False):
     nl_model: str
     drift: float
     drift_angle: float | None
+    end_ratio: float
     apparatus: Apparatus | None
     rng: np.random.Generator | None
+
+
+class DrainedSetup(StageSetup, total=False):
+    """The options of the drained stages (:func:`isotropic`, :func:`creep`).
+
+    Those of :class:`StageSetup`, with ``end_ratio`` 0.3 by default, and:
+
+    Parameters
+    ----------
+    strain_ratio : float
+        ``eps_r / eps_a`` of the drained strain (default 1.3: the paper saw horizontal
+        strains greater than axial; 1 gives isotropic strain).
+    """
+
+    strain_ratio: float
 
 
 _SETUP_DEFAULTS: StageSetup = {
@@ -292,18 +312,21 @@ _SETUP_DEFAULTS: StageSetup = {
     "nl_model": "barrelling",
     "drift": 10.0,
     "drift_angle": None,
+    "end_ratio": 0.0,
     "apparatus": None,
     "rng": None,
 }
+_DRAINED_DEFAULTS: DrainedSetup = {**_SETUP_DEFAULTS, "end_ratio": 0.3, "strain_ratio": 1.3}
 
 
-def _stage_setup(caller, options) -> StageSetup:
-    """``options`` checked and completed: every key of :class:`StageSetup` set.
+def _stage_setup(caller, options, defaults=_SETUP_DEFAULTS) -> StageSetup:
+    """``options`` checked and completed: every key of ``defaults`` set.
 
-    The one place the common options get their defaults and checks; an unknown key
-    raises a TypeError naming ``caller`` (the generator) and the valid keywords.
+    The one place the common options (:class:`StageSetup`, :class:`DrainedSetup`)
+    get their defaults and checks; an unknown key raises a TypeError naming
+    ``caller`` (the generator) and the valid keywords.
     """
-    valid = list(StageSetup.__annotations__)
+    valid = list(defaults)
     unknown = [k for k in options if k not in valid]
     if unknown:
         own = [k for k in inspect.signature(caller).parameters if k != "setup"]
@@ -311,9 +334,9 @@ def _stage_setup(caller, options) -> StageSetup:
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise TypeError(
             f"{caller.__name__}() got an unexpected keyword argument {unknown[0]!r}{hint}; "
-            f"it takes {own} and the stage options {valid} (see StageSetup)"
+            f"it takes {own} and the stage options {valid}"
         )
-    s: StageSetup = {**_SETUP_DEFAULTS, **options}
+    s = {**defaults, **options}
     check_choice("case", s["case"], CASES)
     check_choice("nl_model", s["nl_model"], NL_MODELS)
     if s["apparatus"] is None:
@@ -323,6 +346,8 @@ def _stage_setup(caller, options) -> StageSetup:
     rng = s["rng"]
     if rng is not None and not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator or None; got {type(rng)}")
+    if s.get("strain_ratio", 1.0) <= 0:
+        raise ValueError(f"strain_ratio must be positive; got {s['strain_ratio']!r}")
     return s
 
 
@@ -403,8 +428,8 @@ def _global_eps_r(eps_a, eps_v):
     return 1.0 - np.sqrt((1.0 - eps_v) / (1.0 - eps_a))
 
 
-def _deformation(times, eps_a, eps_v, eps_r, setup: StageSetup, *, end_ratio):
-    case, axis = setup["case"], setup["axis"]
+def _deformation(times, eps_a, eps_v, eps_r, setup: StageSetup):
+    case, axis, end_ratio = setup["case"], setup["axis"], setup["end_ratio"]
     ea = TimeSeries(times, eps_a)
     if case == "NL":
         cls = Barrelling if setup["nl_model"] == "barrelling" else SliceBarrelling
@@ -464,10 +489,10 @@ def _log_dataset(
     return log_ds
 
 
-def _build(name, times, eps_a, eps_v, q, p_eff, cell, pore, setup: StageSetup, *, end_ratio):
+def _build(name, times, eps_a, eps_v, q, p_eff, cell, pore, setup: StageSetup):
     """The :class:`Stage` of true ``eps_a``, ``eps_v``, ``q``, ``p_eff``, ``cell``, ``pore``.
 
-    ``setup`` is complete (:func:`_stage_setup`); ``end_ratio`` as the generators.
+    ``setup`` is complete (:func:`_stage_setup`).
     """
     height, radius, apparatus = setup["height"], setup["radius"], setup["apparatus"]
     times = np.asarray(times, dtype=np.float64)
@@ -498,7 +523,7 @@ def _build(name, times, eps_a, eps_v, q, p_eff, cell, pore, setup: StageSetup, *
         name, times, coords, load, ram, volume, cell, pore,
         apparatus=apparatus, rng=setup["rng"], height=height, area0=area0, volume0=volume0,
     )  # fmt: skip
-    deformation = _deformation(times, eps_a, eps_v, eps_r, setup, end_ratio=end_ratio)
+    deformation = _deformation(times, eps_a, eps_v, eps_r, setup)
     return Stage(
         name=name,
         times=times,
@@ -533,7 +558,6 @@ def small_strain_cycles(
     photo_interval: float = 5.0,
     p_eff: float = 250.0,
     skempton_A: float = 1.0 / 3.0,
-    end_ratio: float = 0.0,
     name: str = "small_strain_cycles",
     **setup: Unpack[StageSetup],
 ) -> Stage:
@@ -576,7 +600,6 @@ def small_strain_cycles(
         app.back_pressure + p_eff,
         pore,
         setup,
-        end_ratio=end_ratio,
     )
 
 
@@ -588,7 +611,6 @@ def monotonic_undrained(
     intervals: tuple[tuple[float, float], ...] = ((0.01, 30.0), (0.15, 600.0)),
     p_eff: float = 250.0,
     skempton_A: float = 0.6,
-    end_ratio: float = 0.0,
     name: str = "monotonic_undrained",
     **setup: Unpack[StageSetup],
 ) -> Stage:
@@ -631,7 +653,6 @@ def monotonic_undrained(
         app.back_pressure + p_eff,
         app.back_pressure + skempton_A * q,
         setup,
-        end_ratio=end_ratio,
     )
 
 
@@ -658,10 +679,8 @@ def isotropic(
     lambda_: float = 0.10,
     kappa: float = 0.02,
     e0: float = 1.04,
-    strain_ratio: float = 1.3,
-    end_ratio: float = 0.3,
     name: str | None = None,
-    **setup: Unpack[StageSetup],
+    **setup: Unpack[DrainedSetup],
 ) -> Stage:
     """Drained isotropic compression or swelling (paper stages (ii) and (iv)).
 
@@ -670,22 +689,20 @@ def isotropic(
     ``eps_v = slope / (1 + e0) ln(p'/p_start)``, slope ``lambda_`` in compression and
     ``kappa`` in swelling. ``strain_ratio = eps_r / eps_a`` (the paper saw horizontal
     strains greater than axial, so > 1); 1 gives ``eps_a = eps_r``
-    (``~eps_v / 3``). ``q = 0``. Other options: :class:`StageSetup`.
+    (``~eps_v / 3``). ``q = 0``. Other options: :class:`DrainedSetup`.
 
     Returns
     -------
     Stage
     """
-    setup = _stage_setup(isotropic, setup)
+    setup = _stage_setup(isotropic, setup, _DRAINED_DEFAULTS)
     if p_start <= 0 or p_end <= 0 or p_start == p_end or rate <= 0:
         raise ValueError("need positive p_start != p_end and a positive rate (kPa/s)")
-    if strain_ratio <= 0:
-        raise ValueError(f"strain_ratio must be positive; got {strain_ratio!r}")
     times = _times(abs(p_end - p_start) / rate, photo_interval)
     p = p_start + np.sign(p_end - p_start) * rate * times
     slope = lambda_ if p_end > p_start else kappa
     eps_v = slope / (1.0 + e0) * np.log(p / p_start)
-    eps_a = _axial_from_volumetric(eps_v, strain_ratio)
+    eps_a = _axial_from_volumetric(eps_v, setup["strain_ratio"])
     app = setup["apparatus"]
     return _build(
         name or ("isotropic_compression" if p_end > p_start else "isotropic_swelling"),
@@ -697,7 +714,6 @@ def isotropic(
         app.back_pressure + p,
         app.back_pressure,
         setup,
-        end_ratio=end_ratio,
     )
 
 
@@ -709,24 +725,22 @@ def creep(
     c_alpha: float = 0.004,
     t_ref: float = 3600.0,
     e0: float = 0.95,
-    strain_ratio: float = 1.3,
-    end_ratio: float = 0.3,
     name: str = "creep",
-    **setup: Unpack[StageSetup],
+    **setup: Unpack[DrainedSetup],
 ) -> Stage:
     """Drained creep at constant ``p'`` (paper stage (iii), 2,700 min).
 
     ``eps_v = c_alpha / (1 + e0) log10(1 + t / t_ref)``, split as in :func:`isotropic`.
-    Other options: :class:`StageSetup`.
+    Other options: :class:`DrainedSetup`.
 
     Returns
     -------
     Stage
     """
-    setup = _stage_setup(creep, setup)
+    setup = _stage_setup(creep, setup, _DRAINED_DEFAULTS)
     times = _times(duration, photo_interval)
     eps_v = c_alpha / (1.0 + e0) * np.log10(1.0 + times / t_ref)
-    eps_a = _axial_from_volumetric(eps_v, strain_ratio)
+    eps_a = _axial_from_volumetric(eps_v, setup["strain_ratio"])
     app = setup["apparatus"]
     return _build(
         name,
@@ -738,7 +752,6 @@ def creep(
         app.back_pressure + p_eff,
         app.back_pressure,
         setup,
-        end_ratio=end_ratio,
     )
 
 
@@ -752,7 +765,8 @@ def paper_programme(
     photo_scale : float
         Multiplies every photo interval (e.g. 10 for a quick, sparse programme).
     **setup
-        :class:`StageSetup` of the first stage (``case``, ``rng``, ...), shared by all.
+        :class:`StageSetup` of the first stage (``case``, ``rng``, ...), shared by all;
+        ``end_ratio`` not given, each stage takes its own default.
 
     Stages after a lubricated stage act about the drifted axis; each stage's
     ``height``/``radius`` are the previous stage's end values.
@@ -765,7 +779,8 @@ def paper_programme(
         ``ground_truth(specimen, cumulative, stage.times)`` gives absolute positions.
         Each stage's own strains and log are relative to its start, as in the paper.
     """
-    setup = _stage_setup(paper_programme, setup)
+    first = _stage_setup(paper_programme, setup)
+    given = {**setup, "apparatus": first["apparatus"]}  # the stages fill in the rest
     ps = float(photo_scale)
     specs = [
         (
@@ -817,10 +832,10 @@ def paper_programme(
     ]
     out = []
     previous: list[Deformation] = []
-    h, r, axis = setup["height"], setup["radius"], np.asarray(setup["axis"], dtype=np.float64)
+    h, r, axis = first["height"], first["radius"], np.asarray(first["axis"], dtype=np.float64)
     for fn, kw in specs:
         start = {"height": h, "radius": r, "axis": (float(axis[0]), float(axis[1]))}
-        stage = fn(**kw, **{**setup, **start})
+        stage = fn(**kw, **{**given, **start})
         cumulative = compose(*previous, stage.deformation) if previous else stage.deformation
         out.append((stage, cumulative))
         previous.append(stage.final())
