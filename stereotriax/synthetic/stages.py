@@ -27,14 +27,12 @@ Mechanics
 
 Common keyword options of the generators
 ----------------------------------------
-Every generator takes the options of :class:`StageSetup` (specimen size and axis,
-end condition, apparatus, log noise) as keywords, besides its own:
-
-``end_ratio``
-    Strain at the platens over strain at mid-height for Case NL (its default differs
-    by generator: 0 for the undrained stages, 0.3 for the drained ones).
-``name`` : str
-    Stage name stored in the attributes.
+Every generator takes, besides its own parameters and ``name`` (the stage name
+stored in the attributes), the options of :class:`StageSetup` as keywords: specimen
+size and axis, end condition (``case``, ``nl_model``, ``drift``, ``end_ratio``),
+apparatus and log noise (``rng``). The drained stages take :class:`DrainedSetup`:
+the same with their own ``end_ratio`` default, plus the strain split
+``strain_ratio``.
 
 Test log
 --------
