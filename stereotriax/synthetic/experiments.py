@@ -324,8 +324,7 @@ PAPER_VOID_RATIO: dict[str, tuple[float, float]] = {"NL": (1.038, 0.914), "L": (
 
 
 def consolidation_swelling(
-    case: str | None = None,
-    /,
+    case: str = "L",
     *,
     photo_scale: float = 1.0,
     e0: float | None = None,
@@ -338,8 +337,8 @@ def consolidation_swelling(
 
     Parameters
     ----------
-    case : {"NL", "L", "uniform"}, optional
-        End condition, by position or as the keyword of ``setup`` (default "L").
+    case : {"NL", "L", "uniform"}
+        End condition (:class:`~stereotriax.synthetic.stages.StageSetup`).
     photo_scale : float
         Multiplies the photo intervals (600 s, 1800 s, 600 s).
     e0, lambda_ : float, optional
@@ -358,11 +357,7 @@ def consolidation_swelling(
     Stage
         :func:`chain` of the three stages; ``truth["stage"]`` is 0, 1, 2.
     """
-    if case is not None:
-        if "case" in setup:
-            raise TypeError("consolidation_swelling() got case both by position and as a keyword")
-        setup = {**setup, "case": case}
-    setup = _stage_setup(consolidation_swelling, setup, _DRAINED_DEFAULTS)
+    setup = _stage_setup(consolidation_swelling, {**setup, "case": case}, _DRAINED_DEFAULTS)
     ev_paper = None
     e_paper = PAPER_VOID_RATIO.get(setup["case"], PAPER_VOID_RATIO["L"])
     if e0 is None:
