@@ -277,6 +277,14 @@ def test_render_rejects_bad_input():
 # --- calibration sheet -------------------------------------------------------------------
 
 
+def test_calibration_photos_refuse_a_camera_not_in_the_rig():
+    rig = paper_rig(scale=0.125, faces=("left",))
+    with pytest.raises(ValueError, match=r"'left_lft' is not in the rig.*left_left"):
+        render_calibration(
+            rig, calibration_sheet(rig.cell), rng=np.random.default_rng(0), cameras=["left_lft"]
+        )
+
+
 def test_calibration_sheet_targets_land_at_camera_projection():
     rig = paper_rig(scale=0.125, faces=("left",))
     sheet = calibration_sheet(rig.cell)

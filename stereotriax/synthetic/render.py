@@ -661,13 +661,8 @@ def render_series(
     from .deform import Identity
     from .stages import ground_truth
 
-    if not isinstance(rng, np.random.Generator):
-        raise TypeError(f"rng must be a numpy.random.Generator; got {type(rng).__name__}")
+    names = _camera_names(rig, cameras, rng)
     times = np.atleast_1d(np.asarray(times, dtype=np.float64))
-    names = list(rig.cameras) if cameras is None else list(cameras)
-    for n in names:
-        if n not in rig.cameras:
-            raise ValueError(f"camera {n!r} is not in the rig; cameras are {list(rig.cameras)}")
     keep = (out_dir is None) if keep_frames is None else bool(keep_frames)
     dfm = Identity() if deformation is None else deformation
     faces = [f for f in rig.face_names if any(rig.camera_face[n] == f for n in names)]
@@ -704,6 +699,17 @@ def render_series(
     return RenderedSeries(frames, paths, truth)
 
 
+def _camera_names(rig, cameras, rng) -> list[str]:
+    """The rig's cameras to render (``cameras`` checked against it); ``rng`` checked."""
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator; got {type(rng).__name__}")
+    names = list(rig.cameras) if cameras is None else list(cameras)
+    for n in names:
+        if n not in rig.cameras:
+            raise ValueError(f"camera {n!r} is not in the rig; cameras are {list(rig.cameras)}")
+    return names
+
+
 def _sub_rig(rig, names):
     """The rig restricted to cameras ``names`` (faces without cameras dropped)."""
     from .rig import Face, Rig
@@ -733,23 +739,37 @@ def render_calibration(
     The sheet is outside the cell, so it is rendered in air (no refraction) and its
     targets land at ``camera.project(xyz)`` (paper Fig. 3c; Eq. 3 applies).
 
+    Parameters
+    ----------
+    rig : Rig
+        The cameras (e.g. :func:`stereotriax.synthetic.rig.paper_rig`).
+    sheet : SheetSurface or Specimen
+        From :func:`stereotriax.synthetic.rig.calibration_sheet` (on the cell's outer
+        surface).
+    rng, noise, out_dir, cameras, quality
+        As :func:`render_series`.
     time : numpy.datetime64, optional
         EXIF time of the calibration photos (default an hour before
         :data:`DEFAULT_START`).
+    options : RenderOptions, optional
+        Rendering settings (default: no platens).
 
     Returns
     -------
     RenderedSeries
         One frame per camera (``frames[name]`` of shape ``(1, h, w, 3)``) and
         ``truth`` from :func:`calibration_truth`.
+
+    Raises
+    ------
+    ValueError
+        For a camera name not in the rig.
     """
     from pathlib import Path
 
     from ..io import read_image, write_jpeg
 
-    if not isinstance(rng, np.random.Generator):
-        raise TypeError(f"rng must be a numpy.random.Generator; got {type(rng).__name__}")
-    names = list(rig.cameras) if cameras is None else list(cameras)
+    names = _camera_names(rig, cameras, rng)
     truth = calibration_truth(_sub_rig(rig, names), sheet)
     opts = options or RenderOptions(platen_extent=0.0)
     frames, paths = {}, ({} if out_dir is not None else None)
