@@ -715,7 +715,7 @@ def calibrate_camera_from_photos(
         if dot_diameter is not None:
             # a dot's image centroid is not the image of its centre (perspective on the
             # cylinder): refit with corrected centroids until the camera stops moving
-            from stereotriax.eccentricity import cylinder_normals, iterate_corrected
+            from stereotriax._dot_offsets import cylinder_normals, iterate_corrected
 
             _check_on_cylinder(xyz, name)
             normals, radii = cylinder_normals(xyz)
