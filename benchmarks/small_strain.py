@@ -1,0 +1,288 @@
+"""Where the image path's small-strain bias comes from (axial strain 1e-5 to 3e-4).
+
+A front stereo pair at 1/4 of the paper's resolution photographs the specimen through
+the water-filled cell: ``N_STILL`` photos at rest, then uniform (lubricated) axial
+strains of 1e-5, 3e-5, 1e-4 and 3e-4. Each noise seed draws its own calibration-sheet
+photos (the cameras are calibrated from them, as ``stereotriax calibrate`` does) and
+its own test photos; the test is measured through :meth:`stereotriax.rig.Test.measure`
+with the nominal cell and the regression axial strain over ``H0``
+(:meth:`stereotriax.rig.Measurement.analyse`), as ``stereotriax run`` does. The table
+gives the strain error (measured - truth, in 1e-6) per strain level as mean +/- sd
+over the seeds: the mean is the bias a seed does not change, the sd the noise.
+
+The variants (each seed's photos are shared by all of them, so their differences are
+paired):
+
+``baseline``
+    calibrated cameras, the dots' eccentricity corrected (``dot_diameter=2.5``),
+    strains counted from the first photo.
+``reference=mean of N``
+    the same run, strains counted from the mean of the first N photos at rest
+    (``Measurement.analyse(reference=...)`` with a range of frames).
+``true cameras``
+    the synthetic truth's cameras instead of the calibrated ones (diagnosis only).
+``no eccentricity``
+    ``dot_diameter=None``.
+``clean first photo``
+    the first photo noise-free (8-bit only): the reference's noise removed.
+``noise-free photos``
+    every photo (sheet and test) noise-free; seed-independent, one run.
+
+Then the tracker alone: the gain of the tracked image displacements against the
+renderer's true ones (``image_truth``), per camera, noise-free and noisy.
+
+The rendered cell is the nominal one (``RefractiveCell()`` equals
+``demo.NOMINAL_CELL``), which the script checks: refraction enters only through the
+model, not through a wrong cell.
+
+Run: ``python benchmarks/small_strain.py`` (about 4 minutes on one core;
+``--seeds 2`` for a quick look).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from stereotriax import demo, synthetic
+from stereotriax.calibrate import calibrate_camera_from_photos
+from stereotriax.refraction import RefractiveCell
+from stereotriax.rig import Face, Test
+from stereotriax.sheet import CalibrationSheet
+from stereotriax.synthetic import (
+    CameraNoise,
+    Lubricated,
+    RenderOptions,
+    TimeSeries,
+    ground_truth,
+    image_truth,
+    paper_rig,
+    render,
+)
+from stereotriax.synthetic.rig import calibration_sheet
+from stereotriax.targets import TargetGrid
+from stereotriax.tracking import HybridTracker
+
+SCALE = 0.25
+N_STILL = 4
+LEVELS = (1e-5, 3e-5, 1e-4, 3e-4)
+H0, D0 = demo.NOMINAL_SPECIMEN["height"], demo.NOMINAL_SPECIMEN["diameter"]
+DOT = 2.5  # mm, the membrane's dots (test.toml's [specimen] dot_diameter)
+
+
+def scene():
+    """The rig, the sheet, and every noise-free rendering (each drawn once)."""
+    rig = paper_rig(scale=SCALE, faces=("front",))
+    nominal = RefractiveCell(**demo.NOMINAL_CELL)
+    if rig.cell != nominal:
+        raise SystemExit(f"the rendered cell {rig.cell} is not the nominal one {nominal}")
+    specimen = synthetic.Specimen()
+    c = np.mean([cam.center for cam in rig.cameras.values()], axis=0)
+    sheet = CalibrationSheet(
+        outer_radius=demo.NOMINAL_CELL["outer_radius"], reference_angle=math.atan2(c[0], c[2])
+    )
+    surface = calibration_sheet(sheet=sheet)
+    opts = RenderOptions(platen_extent=0.0)
+    sheet_clean = {
+        n: render(cam, surface, None, 0.0, cell=None, options=opts)
+        for n, cam in rig.cameras.items()
+    }
+    # frame i of the series is at time i: at rest, then the strain levels
+    eps = np.concatenate([np.zeros(N_STILL), LEVELS])
+    times = np.arange(eps.size, dtype=float)
+    deformation = Lubricated(eps_a=TimeSeries(times, eps))
+    # the rest frames share one rendering (nothing moves); only their noise differs
+    states = np.concatenate([[0.0], times[N_STILL:]])
+    clean = {
+        n: [render(cam, specimen, deformation, t, cell=rig.cell) for t in states]
+        for n, cam in rig.cameras.items()
+    }
+    series = {n: [c[0]] * N_STILL + c[1:] for n, c in clean.items()}
+    truth = image_truth(rig, ground_truth(specimen, deformation, times, ["front"]))
+    return {
+        "rig": rig,
+        "sheet": sheet,
+        "sheet_clean": sheet_clean,
+        "series": series,
+        "eps": eps,
+        "times": times,
+        "truth": truth,
+        "cell": nominal,
+    }
+
+
+def photographs(sc, rng, noise, *, clean_first=False):
+    """Sheet photos and test photos (RGB uint8) of every camera, drawn from ``rng``."""
+    none = CameraNoise(full_well=math.inf, read_noise=0.0, jpeg_quality=noise.jpeg_quality)
+    sheet = {n: noise.apply(img, rng=rng) for n, img in sc["sheet_clean"].items()}
+    test = {}
+    for n, frames in sc["series"].items():
+        test[n] = [
+            (none if (clean_first and i == 0) else noise).apply(img, rng=rng, time=t)
+            for i, (img, t) in enumerate(zip(frames, sc["times"], strict=True))
+        ]
+    return sheet, test
+
+
+def calibrate(sc, sheet_photos):
+    """Each camera calibrated from its sheet photo, as ``stereotriax calibrate`` does."""
+    return {
+        n: calibrate_camera_from_photos(
+            [sheet_photos[n]], sc["sheet"].known_xyz(), name=n,
+            dot_diameter=sc["sheet"].dot_diameter,
+        ).camera
+        for n in sc["rig"].cameras
+    }  # fmt: skip
+
+
+def measure(sc, cameras, photos, *, dot_diameter=DOT, order=5, blur=0.0):
+    """The run's Measurement (points to regression strain over H0).
+
+    ``order``: the tracker's B-spline order; ``blur``: a Gaussian of this sigma (px)
+    applied to the grey frames before tracking (a pre-filter, for diagnosis).
+    """
+    face = Face(name="front", cameras=cameras, cell=sc["cell"])
+    test = Test(
+        [face],
+        grid=TargetGrid(layout="square"),
+        tracker=HybridTracker(method="icgn", order=order, progress=False),
+        dot_diameter=dot_diameter,
+    )
+
+    def grey(f):
+        g = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)
+        return cv2.GaussianBlur(g, (0, 0), blur) if blur else g
+
+    frames = {n: [grey(f) for f in fr] for n, fr in photos.items()}
+    m = test.measure(frames, times=sc["times"], first={n: fr[0] for n, fr in photos.items()})
+    return m.analyse(height=H0, diameter=D0)
+
+
+def strain_error(m, eps, reference=0):
+    """Regression axial strain (whole height) minus truth, per frame, from ``reference``."""
+    e = m.average["eps_a_regression"].sel(domain="whole").values
+    ref = np.mean(e[reference]) if isinstance(reference, slice) else e[reference]
+    return (e - ref) - eps
+
+
+def tracker_gain(sc, m):
+    """Tracked over true image displacement (v, then u), per camera, per loaded frame.
+
+    Targets are matched to the truth by their first-frame position (within 1 px); the
+    gain is the least-squares slope through the origin of tracked on true
+    displacement over the matched targets.
+    """
+    out = {}
+    truth = sc["truth"]
+    for n, tr in m.tracks.items():
+        tu, tv = tr["u"].values, tr["v"].values  # (time, target)
+        gu = truth["u"].sel(camera=n).values
+        gv = truth["v"].sel(camera=n).values
+        ok0 = np.isfinite(gu[0]) & np.isfinite(gv[0])
+        tree = cKDTree(np.c_[gu[0][ok0], gv[0][ok0]])
+        d, j = tree.query(np.c_[np.nan_to_num(tu[0], nan=-1e9), np.nan_to_num(tv[0], nan=-1e9)])
+        hit = d < 1.0
+        idx = np.flatnonzero(ok0)[j[hit]]
+        gains = []
+        for k in range(N_STILL, tu.shape[0]):
+            row = []
+            for meas, true in ((tv, gv), (tu, gu)):
+                dm = meas[k, hit] - meas[0, hit]
+                dt = true[k, idx] - true[0, idx]
+                use = np.isfinite(dm) & np.isfinite(dt)
+                row.append(float(np.sum(dm[use] * dt[use]) / np.sum(dt[use] ** 2)))
+            gains.append(row)
+        out[n] = np.array(gains)
+    return out
+
+
+def fmt(errors):
+    """``mean +/- sd`` in 1e-6 per strain level (rest frames pooled as the first)."""
+    e = np.asarray(errors) * 1e6  # (seed, frame)
+    cells = []
+    rest = e[:, 1:N_STILL].ravel()
+    cells.append(f"{rest.mean():+6.2f} +/- {rest.std(ddof=1):4.2f}" if rest.size > 1 else "")
+    for k in range(N_STILL, e.shape[1]):
+        col = e[:, k]
+        sd = col.std(ddof=1) if col.size > 1 else float("nan")
+        cells.append(f"{col.mean():+6.2f} +/- {sd:4.2f}")
+    return cells
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=6, help="noise seeds (default 6)")
+    args = parser.parse_args()
+    clock = time.perf_counter()
+    sc = scene()
+    noise = CameraNoise()
+    eps, true_cams = sc["eps"], dict(sc["rig"].cameras)
+    rows = {}
+
+    def add(name, err):
+        rows.setdefault(name, []).append(err)
+
+    for seed in range(args.seeds):
+        sheet, photos = photographs(sc, np.random.default_rng(seed), noise)
+        cams = calibrate(sc, sheet)
+        base = measure(sc, cams, photos)
+        add("baseline (calibrated, ecc. corrected, ref photo 0)", strain_error(base, eps))
+        for n_ref in (2, N_STILL):
+            add(
+                f"reference = mean of {n_ref} rest photos",
+                strain_error(base, eps, slice(0, n_ref)),
+            )
+        add("true cameras (diagnosis only)", strain_error(measure(sc, true_cams, photos), eps))
+        m = measure(sc, cams, photos, dot_diameter=None)
+        add("no eccentricity correction", strain_error(m, eps))
+        _, clean0 = photographs(sc, np.random.default_rng(seed), noise, clean_first=True)
+        add("noise-free first photo (JPEG kept)", strain_error(measure(sc, cams, clean0), eps))
+        m = measure(sc, cams, photos, order=3)
+        add("tracker order=3 (cubic B-spline)", strain_error(m, eps))
+        blurred = noise.replace(psf_sigma=0.6)
+        sheet_b, photos_b = photographs(sc, np.random.default_rng(seed), blurred)
+        m = measure(sc, calibrate(sc, sheet_b), photos_b)
+        add("photos with a 0.6 px optical blur (PSF)", strain_error(m, eps))
+        if seed == 0:
+            gains = {"noisy (seed 0)": tracker_gain(sc, base)}
+    # seed-independent: no noise, no JPEG (8-bit only)
+    none = CameraNoise.none()
+    sheet, photos = photographs(sc, np.random.default_rng(0), none)
+    clean = measure(sc, calibrate(sc, sheet), photos)
+    add("noise-free: calibrated", strain_error(clean, eps))
+    clean_true = measure(sc, true_cams, photos)
+    add("noise-free: true cameras", strain_error(clean_true, eps))
+    m = measure(sc, true_cams, photos, order=3)
+    add("noise-free: true cameras, tracker order=3", strain_error(m, eps))
+    gains["noise-free, order=3"] = tracker_gain(sc, m)
+    m = measure(sc, true_cams, photos, blur=0.8)
+    add("noise-free: true cameras, photos pre-smoothed 0.8 px", strain_error(m, eps))
+    gains["noise-free, pre-smoothed"] = tracker_gain(sc, m)
+    _, photos_b = photographs(sc, np.random.default_rng(0), none.replace(psf_sigma=0.6))
+    m = measure(sc, true_cams, photos_b)
+    add("noise-free: true cameras, 0.6 px PSF", strain_error(m, eps))
+    gains["noise-free, 0.6 px PSF"] = tracker_gain(sc, m)
+    gains["noise-free"] = tracker_gain(sc, clean_true)
+
+    head = ["rest (ref 0)"] + [f"{lv:.0e}" for lv in LEVELS]
+    print(
+        f"strain error (measured - truth), 1e-6, mean +/- sd over {args.seeds} seeds "
+        f"(noise-free rows: one run); scale {SCALE}, front pair through the nominal cell"
+    )
+    print(f"{'variant':54s}" + "".join(f"{h:>16s}" for h in head))
+    for name, errs in rows.items():
+        print(f"{name:54s}" + "".join(f"{c:>16s}" for c in fmt(errs)))
+    print("\ntracker gain: tracked / true image displacement along v, per camera and level")
+    for label, g in gains.items():
+        for n, v in g.items():
+            print(f"  {label:26s} {n:12s}" + "".join(f"{x:9.4f}" for x in v[:, 0]))
+    print(f"\n{time.perf_counter() - clock:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
