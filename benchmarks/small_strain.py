@@ -15,27 +15,38 @@ paired):
 
 ``baseline``
     calibrated cameras, the dots' eccentricity corrected (``dot_diameter=2.5``),
-    strains counted from the first photo.
-``reference=mean of N``
-    the same run, strains counted from the mean of the first N photos at rest
-    (``Measurement.analyse(reference=...)`` with a range of frames).
+    strains counted from the first photo, quintic IC-GN (the tracker's default).
+``reference = mean of N rest photos``
+    the same run, strains counted from the mean strain of the first N photos at rest
+    (the regression strain is linear in the displacements, so this is the strain
+    from the mean of their points).
 ``true cameras``
     the synthetic truth's cameras instead of the calibrated ones (diagnosis only).
-``no eccentricity``
+``no eccentricity correction``
     ``dot_diameter=None``.
-``clean first photo``
-    the first photo noise-free (8-bit only): the reference's noise removed.
-``noise-free photos``
-    every photo (sheet and test) noise-free; seed-independent, one run.
+``noise-free first photo``
+    the first photo without sensor noise (still JPEG): the reference's noise removed.
+``tracker order=3``
+    the cubic B-spline interpolant of the IC-GN (``HybridTracker(order=3)``).
+``photos with a 0.6 px optical blur``
+    ``CameraNoise(psf_sigma=0.6)`` on sheet and test photos (the demo's have none).
+``photos pre-smoothed 0.8 px``
+    a Gaussian (sigma 0.8 px) on every grey frame before tracking (a pre-filter).
+``noise-free: ...``
+    no sensor noise and no JPEG anywhere (8-bit only; ``JPEG``: the test photos
+    compressed as the noisy ones are); one run each; ``in air``: the specimen
+    rendered and measured without the cell (refraction out of the path). Without
+    noise to dither it, the 8-bit rounding locks shifts of a few thousandths of a
+    pixel: their 1e-5 and 3e-5 columns are not a tracker bias.
 
-Then the tracker alone: the gain of the tracked image displacements against the
-renderer's true ones (``image_truth``), per camera, noise-free and noisy.
+Then the tracker alone: the gain of the tracked image displacements along ``v``
+against the renderer's true ones (``image_truth``), per camera and strain level.
 
 The rendered cell is the nominal one (``RefractiveCell()`` equals
 ``demo.NOMINAL_CELL``), which the script checks: refraction enters only through the
 model, not through a wrong cell.
 
-Run: ``python benchmarks/small_strain.py`` (about 4 minutes on one core;
+Run: ``python benchmarks/small_strain.py`` (about 2 minutes on one core;
 ``--seeds 2`` for a quick look).
 """
 
@@ -103,12 +114,18 @@ def scene():
         for n, cam in rig.cameras.items()
     }
     series = {n: [c[0]] * N_STILL + c[1:] for n, c in clean.items()}
+    air = {
+        n: [render(cam, specimen, deformation, t, cell=None) for t in states]
+        for n, cam in rig.cameras.items()
+    }
+    series_air = {n: [c[0]] * N_STILL + c[1:] for n, c in air.items()}
     truth = image_truth(rig, ground_truth(specimen, deformation, times, ["front"]))
     return {
         "rig": rig,
         "sheet": sheet,
         "sheet_clean": sheet_clean,
         "series": series,
+        "series_air": series_air,
         "eps": eps,
         "times": times,
         "truth": truth,
@@ -116,12 +133,12 @@ def scene():
     }
 
 
-def photographs(sc, rng, noise, *, clean_first=False):
+def photographs(sc, rng, noise, *, clean_first=False, series="series"):
     """Sheet photos and test photos (RGB uint8) of every camera, drawn from ``rng``."""
     none = CameraNoise(full_well=math.inf, read_noise=0.0, jpeg_quality=noise.jpeg_quality)
     sheet = {n: noise.apply(img, rng=rng) for n, img in sc["sheet_clean"].items()}
     test = {}
-    for n, frames in sc["series"].items():
+    for n, frames in sc[series].items():
         test[n] = [
             (none if (clean_first and i == 0) else noise).apply(img, rng=rng, time=t)
             for i, (img, t) in enumerate(zip(frames, sc["times"], strict=True))
@@ -140,13 +157,14 @@ def calibrate(sc, sheet_photos):
     }  # fmt: skip
 
 
-def measure(sc, cameras, photos, *, dot_diameter=DOT, order=5, blur=0.0):
+def measure(sc, cameras, photos, *, dot_diameter=DOT, order=5, blur=0.0, cell=True):
     """The run's Measurement (points to regression strain over H0).
 
     ``order``: the tracker's B-spline order; ``blur``: a Gaussian of this sigma (px)
-    applied to the grey frames before tracking (a pre-filter, for diagnosis).
+    applied to the grey frames before tracking (a pre-filter, for diagnosis);
+    ``cell=False``: photos taken in air.
     """
-    face = Face(name="front", cameras=cameras, cell=sc["cell"])
+    face = Face(name="front", cameras=cameras, cell=sc["cell"] if cell else None)
     test = Test(
         [face],
         grid=TargetGrid(layout="square"),
@@ -248,6 +266,8 @@ def main():
         sheet_b, photos_b = photographs(sc, np.random.default_rng(seed), blurred)
         m = measure(sc, calibrate(sc, sheet_b), photos_b)
         add("photos with a 0.6 px optical blur (PSF)", strain_error(m, eps))
+        m = measure(sc, cams, photos, blur=0.8)
+        add("photos pre-smoothed 0.8 px", strain_error(m, eps))
         if seed == 0:
             gains = {"noisy (seed 0)": tracker_gain(sc, base)}
     # seed-independent: no noise, no JPEG (8-bit only)
@@ -267,6 +287,13 @@ def main():
     m = measure(sc, true_cams, photos_b)
     add("noise-free: true cameras, 0.6 px PSF", strain_error(m, eps))
     gains["noise-free, 0.6 px PSF"] = tracker_gain(sc, m)
+    jpeg = none.replace(jpeg_quality=noise.jpeg_quality)
+    _, photos_j = photographs(sc, np.random.default_rng(0), jpeg)
+    m = measure(sc, true_cams, photos_j)
+    add(f"noise-free: true cameras, JPEG {noise.jpeg_quality}", strain_error(m, eps))
+    _, photos_air = photographs(sc, np.random.default_rng(0), none, series="series_air")
+    m = measure(sc, true_cams, photos_air, cell=False)
+    add("noise-free: true cameras, in air (no cell)", strain_error(m, eps))
     gains["noise-free"] = tracker_gain(sc, clean_true)
 
     head = ["rest (ref 0)"] + [f"{lv:.0e}" for lv in LEVELS]
