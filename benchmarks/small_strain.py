@@ -39,6 +39,13 @@ paired):
     noise to dither it, the 8-bit rounding locks shifts of a few thousandths of a
     pixel: their 1e-5 and 3e-5 columns are not a tracker bias.
 
+``noise-free: ..., rendered supersample 16``: the test photos rendered with 16 x 16
+sub-samples per edge pixel instead of the default 4 x 4 (the renderer's own share).
+
+A second table runs the baseline alone over more seeds (``--reference-seeds``) to tell
+how much of the noise the first photo carries: the sd of the strain error when strains
+are counted from the mean of N rest photos, against the sd from the first photo alone.
+
 Then the tracker alone: the gain of the tracked image displacements along ``v``
 against the renderer's true ones (``image_truth``), per camera and strain level.
 
@@ -46,7 +53,7 @@ The rendered cell is the nominal one (``RefractiveCell()`` equals
 ``demo.NOMINAL_CELL``), which the script checks: refraction enters only through the
 model, not through a wrong cell.
 
-Run: ``python benchmarks/small_strain.py`` (about 2 minutes on one core;
+Run: ``python benchmarks/small_strain.py`` (about 3 minutes on one core;
 ``--seeds 2`` for a quick look).
 """
 
@@ -119,6 +126,12 @@ def scene():
         for n, cam in rig.cameras.items()
     }
     series_air = {n: [c[0]] * N_STILL + c[1:] for n, c in air.items()}
+    fine = RenderOptions(supersample=16)
+    sharp = {
+        n: [render(cam, specimen, deformation, t, cell=rig.cell, options=fine) for t in states]
+        for n, cam in rig.cameras.items()
+    }
+    series_fine = {n: [c[0]] * N_STILL + c[1:] for n, c in sharp.items()}
     truth = image_truth(rig, ground_truth(specimen, deformation, times, ["front"]))
     return {
         "rig": rig,
@@ -126,6 +139,7 @@ def scene():
         "sheet_clean": sheet_clean,
         "series": series,
         "series_air": series_air,
+        "series_fine": series_fine,
         "eps": eps,
         "times": times,
         "truth": truth,
@@ -235,12 +249,17 @@ def fmt(errors):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=6, help="noise seeds (default 6)")
+    parser.add_argument(
+        "--reference-seeds", type=int, default=16,
+        help="seeds of the baseline alone, for the reference-noise table (default 16)",
+    )  # fmt: skip
     args = parser.parse_args()
     clock = time.perf_counter()
     sc = scene()
     noise = CameraNoise()
     eps, true_cams = sc["eps"], dict(sc["rig"].cameras)
     rows = {}
+    refs = {}  # the baseline over more seeds: the reference's share of the noise
 
     def add(name, err):
         rows.setdefault(name, []).append(err)
@@ -250,6 +269,8 @@ def main():
         cams = calibrate(sc, sheet)
         base = measure(sc, cams, photos)
         add("baseline (calibrated, ecc. corrected, ref photo 0)", strain_error(base, eps))
+        for n_ref in (1, 2, N_STILL):
+            refs.setdefault(n_ref, []).append(strain_error(base, eps, slice(0, n_ref)))
         for n_ref in (2, N_STILL):
             add(
                 f"reference = mean of {n_ref} rest photos",
@@ -270,6 +291,11 @@ def main():
         add("photos pre-smoothed 0.8 px", strain_error(m, eps))
         if seed == 0:
             gains = {"noisy (seed 0)": tracker_gain(sc, base)}
+    for seed in range(args.seeds, args.reference_seeds):
+        sheet, photos = photographs(sc, np.random.default_rng(seed), noise)
+        base = measure(sc, calibrate(sc, sheet), photos)
+        for n_ref in (1, 2, N_STILL):
+            refs.setdefault(n_ref, []).append(strain_error(base, eps, slice(0, n_ref)))
     # seed-independent: no noise, no JPEG (8-bit only)
     none = CameraNoise.none()
     sheet, photos = photographs(sc, np.random.default_rng(0), none)
@@ -291,6 +317,10 @@ def main():
     _, photos_j = photographs(sc, np.random.default_rng(0), jpeg)
     m = measure(sc, true_cams, photos_j)
     add(f"noise-free: true cameras, JPEG {noise.jpeg_quality}", strain_error(m, eps))
+    _, photos_f = photographs(sc, np.random.default_rng(0), none, series="series_fine")
+    m = measure(sc, true_cams, photos_f)
+    add("noise-free: true cameras, rendered supersample 16", strain_error(m, eps))
+    gains["noise-free, supersample 16"] = tracker_gain(sc, m)
     _, photos_air = photographs(sc, np.random.default_rng(0), none, series="series_air")
     m = measure(sc, true_cams, photos_air, cell=False)
     add("noise-free: true cameras, in air (no cell)", strain_error(m, eps))
@@ -304,6 +334,23 @@ def main():
     print(f"{'variant':54s}" + "".join(f"{h:>16s}" for h in head))
     for name, errs in rows.items():
         print(f"{name:54s}" + "".join(f"{c:>16s}" for c in fmt(errs)))
+    n_seeds = len(refs[1])
+    print(
+        f"\nreference noise: the baseline over {n_seeds} seeds, strains from the mean of "
+        "the first N rest photos; sd over seeds and loaded levels pooled, 1e-6, and its "
+        "ratio to N = 1 (expected sqrt((1 + 1/N) / 2))"
+    )
+    sd1 = None
+    for n_ref, errs in refs.items():
+        e = np.asarray(errs)[:, N_STILL:] * 1e6
+        sd = float(np.sqrt(np.mean(np.var(e, axis=0, ddof=1))))
+        bias = e.mean(axis=0)
+        sd1 = sd if sd1 is None else sd1
+        print(
+            f"  N = {n_ref}: sd {sd:.2f} (ratio {sd / sd1:.2f}, expected "
+            f"{math.sqrt((1 + 1 / n_ref) / 2):.2f}); mean per level "
+            + " ".join(f"{b:+.2f}" for b in bias)
+        )
     print("\ntracker gain: tracked / true image displacement along v, per camera and level")
     for label, g in gains.items():
         for n, v in g.items():
