@@ -12,6 +12,7 @@ and the stiffness degradation curves.
 from __future__ import annotations
 
 import logging
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -90,7 +91,7 @@ def _global(test_log, times, height, diameter, reference, max_gap):
     return annotate(out, status=STATUS["alignment"]), q
 
 
-def _stiffness(average: xr.Dataset, gs, q, reference: int) -> xr.Dataset:
+def _stiffness(average: xr.Dataset, gs, q, reference: int, frames: int = 1) -> xr.Dataset:
     reg = average["eps_a_regression"]
     strains = {
         "local_whole": reg.sel(domain="whole").values,
@@ -101,7 +102,10 @@ def _stiffness(average: xr.Dataset, gs, q, reference: int) -> xr.Dataset:
     time = average["time"]
     ds = xr.Dataset(coords={"time": time})
     if q is not None:
-        parts = [triaxial.secant_modulus(q, e, start=reference) for e in strains.values()]
+        parts = [
+            triaxial.secant_modulus(q, e, start=reference, start_frames=frames)
+            for e in strains.values()
+        ]
         for name in ("E_sec", "eps_a", "status"):
             ds[name] = (("source", "time"), np.stack([p[name].values for p in parts]))
         ds["q"] = ("time", parts[0]["q"].values)
@@ -109,7 +113,10 @@ def _stiffness(average: xr.Dataset, gs, q, reference: int) -> xr.Dataset:
     e = strains["local_whole"]
     if "eps_lat" in average:
         lat = average["eps_lat"].values
-        de, dl = e - e[reference], lat - lat[reference]
+        zero = slice(reference, reference + frames)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN zero gives NaN
+            de, dl = e - np.nanmean(e[zero]), lat - np.nanmean(lat[zero])
         with np.errstate(invalid="ignore", divide="ignore"):
             ds["nu_sec"] = ("time", np.where(np.abs(de) >= _NU_MIN_STRAIN, -dl / de, np.nan))
         use = np.isfinite(de) & np.isfinite(dl)
@@ -149,7 +156,9 @@ def _degradation(stiffness: xr.Dataset, q, bins_per_decade: int) -> xr.Dataset |
     return annotate(out)
 
 
-def analyse(m, test_log, height, diameter, mid_height, reference, bpd, max_gap) -> dict:
+def analyse(
+    m, test_log, height, diameter, mid_height, reference, bpd, max_gap, reference_frames=1
+) -> dict:
     """The analysis of a :class:`~stereotriax.rig.Measurement` ``m``: the fields it fills.
 
     The arguments are those of :meth:`~stereotriax.rig.Measurement.analyse`, in its order.
@@ -162,6 +171,7 @@ def analyse(m, test_log, height, diameter, mid_height, reference, bpd, max_gap) 
             f"reference must be a time index in [0, {m.points.sizes['time']}); got {reference!r}"
         )
     reference = int(reference)
+    triaxial._reference_window(reference, reference_frames, m.points.sizes["time"])
     axial = m.axial
     if height is not None:
         axial = regression_strains(m.points, height=height, mid_height=mid_height)
@@ -169,7 +179,7 @@ def analyse(m, test_log, height, diameter, mid_height, reference, bpd, max_gap) 
     gs = q = None
     if test_log is not None:
         gs, q = _global(test_log, m.points["time"], height, diameter, reference, max_gap)
-    stiffness = _stiffness(average, gs, q, reference)
+    stiffness = _stiffness(average, gs, q, reference, int(reference_frames))
     for ds in (stiffness, average):
         if height is not None:
             ds.attrs["H0"] = float(height)
@@ -265,6 +275,7 @@ class Measurement:
         reference: int = 0,
         bins_per_decade: int = 10,
         max_gap: float | None = None,
+        reference_frames: int = 1,
     ) -> Measurement:
         """Go on to the stiffness: face averages, global strains, E_sec, Poisson's ratio.
 
@@ -286,6 +297,22 @@ class Measurement:
             Time index of the stage start.
         bins_per_decade
             Strain bins of the degradation curve.
+        max_gap
+            Longest interval of the test log (s) interpolated over
+            (:func:`~stereotriax.triaxial.align`).
+        reference_frames
+            Photos at rest averaged for the stage start: the stiffness's strain and
+            ``q`` increments and the secant Poisson's ratio count from the mean over
+            frames ``reference`` to ``reference + reference_frames - 1``
+            (:func:`~stereotriax.triaxial.secant_modulus` ``start_frames``), as a
+            laboratory zeroes a local transducer over several readings. The first
+            photo's measurement error enters every later strain increment; averaging
+            ``N`` photos shrinks that part as ``1/sqrt(N)`` (at 1/4 of the paper's
+            resolution through the cell, 4 photos take the scatter of the axial strain
+            increment from 0.93e-6 to 0.75e-6: ``benchmarks/small_strain.py``). It is a
+            random error, not the image path's small-strain bias. Default 1: the
+            frame ``reference`` alone. ``average`` and ``axial`` stay counted from
+            the first photo.
 
         Returns
         -------
@@ -299,9 +326,10 @@ class Measurement:
         return replace(
             self,
             **analyse(
-                self, test_log, height, diameter, mid_height, reference, bins_per_decade, max_gap
+                self, test_log, height, diameter, mid_height, reference, bins_per_decade,
+                max_gap, reference_frames,
             ),
-        )
+        )  # fmt: skip
 
     def to_netcdf(self, path) -> Path:
         """Write everything to one netCDF file (groups), atomically."""

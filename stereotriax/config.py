@@ -24,6 +24,7 @@ Example (paths are relative to the configuration file)::
     refine = false
     split = "cameras"
     miss_tolerance = 5.0         # points missing by more x the expected miss are flagged
+    reference_frames = 1         # photos at rest averaged for the stiffness's zero
 
     [specimen]                   # optional; needed for global strains and the stiffness
     height = 150.0               # H0, mm (initial height)
@@ -126,7 +127,15 @@ __all__ = [
 
 _SECTIONS = {"output", "grid", "tracker", "test", "specimen", "log", "faces"}
 _OUTPUT_KEYS = {"path", "checkpoint", "report", "report_frames"}
-_TEST_KEYS = {"stationary", "chunk", "axis", "refine", "split", "miss_tolerance"}
+_TEST_KEYS = {
+    "stationary",
+    "chunk",
+    "axis",
+    "refine",
+    "split",
+    "miss_tolerance",
+    "reference_frames",
+}
 _SPECIMEN_KEYS = {"height", "diameter", "dot_diameter", "mid_height"}
 _LOG_KEYS = {
     "path",
@@ -176,6 +185,7 @@ class RunConfig:
     log: dict | None = None  # the checked [log] table, its path resolved
     report: Path | None = None
     report_frames: tuple | None = None
+    reference_frames: int = 1  # photos at rest averaged for the stage start
 
 
 def _specimen(cfg: dict) -> dict:
@@ -450,6 +460,16 @@ def load_config(path) -> RunConfig:
     test_opts = dict(cfg.get("test", {}))
     check_keys(test_opts, _TEST_KEYS, "[test]")
     stationary = _stationary(test_opts.pop("stationary", None))
+    reference_frames = test_opts.pop("reference_frames", 1)
+    if (
+        isinstance(reference_frames, bool)
+        or not isinstance(reference_frames, int)
+        or reference_frames < 1
+    ):
+        raise ConfigurationError(
+            f"[test] reference_frames must be an integer >= 1 (photos at rest averaged for "
+            f"the stage start); got {reference_frames!r}"
+        )
     specimen = _specimen(cfg)
     log_spec = _log_table(cfg, root)
     if log_spec is not None and not {"height", "diameter"} <= set(specimen):
@@ -484,6 +504,7 @@ def load_config(path) -> RunConfig:
         log=log_spec,
         report=report,
         report_frames=frames,
+        reference_frames=reference_frames,
     )
 
 
@@ -619,6 +640,7 @@ def run_config(
         height=spec.get("height"),
         diameter=spec.get("diameter"),
         mid_height=spec.get("mid_height"),
+        reference_frames=rc.reference_frames,
     )
     if "dot_diameter" in spec:
         m.points.attrs["dot_diameter_mm"] = spec["dot_diameter"]

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from os import PathLike
@@ -429,7 +430,9 @@ def _coords_of(src, dim):
     return {}
 
 
-def secant_modulus(q_or_ds, eps_a=None, *, start: int = 0, min_strain: float = 1e-7):
+def secant_modulus(
+    q_or_ds, eps_a=None, *, start: int = 0, start_frames: int = 1, min_strain: float = 1e-7
+):
     """Secant Young's modulus from the start of the stage.
 
     Parameters
@@ -440,6 +443,12 @@ def secant_modulus(q_or_ds, eps_a=None, *, start: int = 0, min_strain: float = 1
         Axial strain, compression positive, when ``q_or_ds`` is an array.
     start : int
         Index of the stage start (the reference of both q and strain).
+    start_frames : int
+        Frames at rest averaged for that reference: ``q0`` and ``eps_a0`` are the means
+        (NaN skipped) over frames ``start`` to ``start + start_frames - 1``, as a
+        laboratory zeroes a local transducer over several readings. The reference's
+        own measurement error, which enters every later increment, shrinks as
+        ``1/sqrt(start_frames)``. Default 1: the frame ``start`` alone.
     min_strain : float
         Strain increments smaller than this give NaN (status strain_too_small).
 
@@ -448,11 +457,19 @@ def secant_modulus(q_or_ds, eps_a=None, *, start: int = 0, min_strain: float = 1
     xr.Dataset over ``time``
         ``E_sec`` (MPa) ``= (q - q0)/(eps_a - eps_a0)/1000``, ``eps_a`` (the strain
         increment from the start), ``q`` (kPa, increment), ``status``
-        (``STATUS["modulus"]``).
+        (``STATUS["modulus"]``); attributes ``start`` and ``start_frames``.
+
+    Raises
+    ------
+    ValueError
+        A ``start_frames`` that is not an integer >= 1, or frames beyond the series.
     """
     qa, ea, dim, src = _q_eps(q_or_ds, eps_a)
-    dq = qa - qa[start]
-    de = ea - ea[start]
+    window = _reference_window(start, start_frames, qa.size, names=("start", "start_frames"))
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN window: NaN, flagged
+        dq = qa - np.nanmean(qa[window])
+        de = ea - np.nanmean(ea[window])
     status = np.full(qa.shape, _SM.ok, dtype=np.int8)
     small = ~(np.abs(de) >= min_strain)
     status[small] = _SM.strain_too_small
@@ -463,9 +480,47 @@ def secant_modulus(q_or_ds, eps_a=None, *, start: int = 0, min_strain: float = 1
     ds = xr.Dataset(
         {"E_sec": (dim, e), "eps_a": (dim, de), "q": (dim, dq), "status": (dim, status)},
         coords=_coords_of(src, dim),
-        attrs={"start": int(start)},
+        attrs={"start": int(start), "start_frames": int(start_frames)},
     )
     return annotate(ds, status=_SM)
+
+
+def _reference_window(start, frames, n: int, *, names=("reference", "reference_frames")) -> slice:
+    """The frames ``start .. start + frames - 1`` of a series of ``n``, checked.
+
+    Parameters
+    ----------
+    start, frames
+        First frame of the reference and how many frames it averages.
+    n : int
+        Frames in the series.
+    names : (str, str)
+        The caller's names of ``start`` and ``frames``, for the messages.
+
+    Returns
+    -------
+    slice
+
+    Raises
+    ------
+    ValueError
+        ``frames`` not an integer >= 1, ``start`` not an index of the series, or the
+        window running past its last frame.
+    """
+    s_name, f_name = names
+    if isinstance(frames, bool) or not isinstance(frames, int | np.integer) or frames < 1:
+        raise ValueError(
+            f"{f_name} must be an integer >= 1 (frames at rest averaged for the "
+            f"reference); got {frames!r}"
+        )
+    if isinstance(start, bool) or not isinstance(start, int | np.integer) or not 0 <= start < n:
+        raise ValueError(f"{s_name} must be a frame index in [0, {n}); got {start!r}")
+    if start + frames > n:
+        raise ValueError(
+            f"{f_name}={frames} frames from {s_name}={start} run past the last of the {n} "
+            f"frames; give at most {n - start}"
+        )
+    return slice(int(start), int(start + frames))
 
 
 def tangent_modulus(q_or_ds, eps_a=None, *, n: int = 5):
