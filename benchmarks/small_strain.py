@@ -5,8 +5,9 @@ the water-filled cell: ``N_STILL`` photos at rest, then uniform (lubricated) axi
 strains of 1e-5, 3e-5, 1e-4 and 3e-4. Each noise seed draws its own calibration-sheet
 photos (the cameras are calibrated from them, as ``stereotriax calibrate`` does) and
 its own test photos; the test is measured through :meth:`stereotriax.rig.Test.measure`
-with the nominal cell and the regression axial strain over ``H0``
-(:meth:`stereotriax.rig.Measurement.analyse`), as ``stereotriax run`` does. The table
+with the nominal cell, and scored on the stiffness's axial strain increment (the
+regression axial strain over ``H0``, :meth:`stereotriax.rig.Measurement.analyse`), as
+``stereotriax run`` computes it. The table
 gives the strain error (measured - truth, in 1e-6) per strain level as mean +/- sd
 over the seeds: the mean is the bias a seed does not change, the sd the noise.
 
@@ -17,9 +18,8 @@ paired):
     calibrated cameras, the dots' eccentricity corrected (``dot_diameter=2.5``),
     strains counted from the first photo, quintic IC-GN (the tracker's default).
 ``reference = mean of N rest photos``
-    the same run, strains counted from the mean strain of the first N photos at rest
-    (the regression strain is linear in the displacements, so this is the strain
-    from the mean of their points).
+    the same run, strains counted from the mean of the first N photos at rest
+    (``Measurement.analyse(reference_frames=N)``).
 ``true cameras``
     the synthetic truth's cameras instead of the calibrated ones (diagnosis only).
 ``no eccentricity correction``
@@ -60,11 +60,13 @@ Run: ``python benchmarks/small_strain.py`` (about 3 minutes on one core;
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import time
 
 import cv2
 import numpy as np
+import xarray as xr
 from scipy.spatial import cKDTree
 
 from stereotriax import demo, synthetic
@@ -172,7 +174,7 @@ def calibrate(sc, sheet_photos):
 
 
 def measure(sc, cameras, photos, *, dot_diameter=DOT, order=5, blur=0.0, cell=True):
-    """The run's Measurement (points to regression strain over H0).
+    """The run's Measurement (points, element and regression strains).
 
     ``order``: the tracker's B-spline order; ``blur``: a Gaussian of this sigma (px)
     applied to the grey frames before tracking (a pre-filter, for diagnosis);
@@ -192,14 +194,19 @@ def measure(sc, cameras, photos, *, dot_diameter=DOT, order=5, blur=0.0, cell=Tr
 
     frames = {n: [grey(f) for f in fr] for n, fr in photos.items()}
     m = test.measure(frames, times=sc["times"], first={n: fr[0] for n, fr in photos.items()})
-    return m.analyse(height=H0, diameter=D0)
+    return m
 
 
-def strain_error(m, eps, reference=0):
-    """Regression axial strain (whole height) minus truth, per frame, from ``reference``."""
-    e = m.average["eps_a_regression"].sel(domain="whole").values
-    ref = np.mean(e[reference]) if isinstance(reference, slice) else e[reference]
-    return (e - ref) - eps
+def strain_error(m, eps, reference_frames=1):
+    """The stiffness's axial strain increment (regression over H0) minus truth, per frame.
+
+    Counted from the mean of the first ``reference_frames`` photos
+    (``Measurement.analyse(reference_frames=...)``); the test log is the truth's
+    ``q = E eps`` (any ``q`` serves: only the strain increments are scored).
+    """
+    log = xr.Dataset({"deviator_stress": ("time", 1e5 * eps)}, coords={"time": m.points["time"]})
+    st = m.analyse(test_log=log, height=H0, diameter=D0, reference_frames=reference_frames)
+    return st.stiffness["eps_a"].sel(source="local_whole").values - eps
 
 
 def tracker_gain(sc, m):
@@ -254,6 +261,7 @@ def main():
         help="seeds of the baseline alone, for the reference-noise table (default 16)",
     )  # fmt: skip
     args = parser.parse_args()
+    logging.getLogger("stereotriax").setLevel(logging.ERROR)  # "no global strains": no ram
     clock = time.perf_counter()
     sc = scene()
     noise = CameraNoise()
@@ -270,11 +278,11 @@ def main():
         base = measure(sc, cams, photos)
         add("baseline (calibrated, ecc. corrected, ref photo 0)", strain_error(base, eps))
         for n_ref in (1, 2, N_STILL):
-            refs.setdefault(n_ref, []).append(strain_error(base, eps, slice(0, n_ref)))
+            refs.setdefault(n_ref, []).append(strain_error(base, eps, n_ref))
         for n_ref in (2, N_STILL):
             add(
                 f"reference = mean of {n_ref} rest photos",
-                strain_error(base, eps, slice(0, n_ref)),
+                strain_error(base, eps, n_ref),
             )
         add("true cameras (diagnosis only)", strain_error(measure(sc, true_cams, photos), eps))
         m = measure(sc, cams, photos, dot_diameter=None)
@@ -295,7 +303,7 @@ def main():
         sheet, photos = photographs(sc, np.random.default_rng(seed), noise)
         base = measure(sc, calibrate(sc, sheet), photos)
         for n_ref in (1, 2, N_STILL):
-            refs.setdefault(n_ref, []).append(strain_error(base, eps, slice(0, n_ref)))
+            refs.setdefault(n_ref, []).append(strain_error(base, eps, n_ref))
     # seed-independent: no noise, no JPEG (8-bit only)
     none = CameraNoise.none()
     sheet, photos = photographs(sc, np.random.default_rng(0), none)
