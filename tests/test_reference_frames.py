@@ -5,6 +5,8 @@ error added (:func:`stereotriax.synthetic.experiments.measured_points`); the tru
 scores the strain increments of the stiffness.
 """
 
+import itertools
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -105,13 +107,11 @@ def _project(tmp_path, test_table: str):
 
     rig = paper_rig(scale=0.1, faces=("front",))
     io.save_cameras(tmp_path / "cameras.json", rig.cameras)
-    t0 = np.datetime64("2026-03-01T10:00:00")
-    for cam in rig.cameras:
-        folder = tmp_path / "photos" / cam
-        folder.mkdir(parents=True)
-        for k in range(2):
-            img = np.full((8, 8), 100 + k, np.uint8)
-            io.write_jpeg(folder / f"img{k}.jpg", img, time=t0 + np.timedelta64(60 * k, "s"))
+    start = np.datetime64("2026-03-01T10:00:00")
+    for cam, k in itertools.product(rig.cameras, range(2)):
+        path = tmp_path / "photos" / cam / f"{k}.jpg"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        io.write_jpeg(path, np.full((8, 8), 90 + k, np.uint8), time=start + np.timedelta64(k, "m"))
     cams = "".join(
         f'\n[[faces.cameras]]\nname = "{c}"\nimages = "photos/{c}"\n' for c in rig.cameras
     )
