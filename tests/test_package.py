@@ -79,4 +79,3 @@ def test_every_public_name_resolves():
     for name in stereotriax.__all__:
         assert getattr(stereotriax, name) is not None, name
     assert set(stereotriax._LAZY) <= set(stereotriax.__all__)
-
