@@ -81,6 +81,12 @@ def demo(seed: int, tmp: Path) -> dict:
             c["centre_error_mm"] for c in summary["calibration"].values()
         ),
         "axial strain error, max over frames (1)": summary["axial_strain_max_abs_error"],
+        "circumferential strain error, max over frames (1)": summary["specimen"][
+            "eps_theta_max_abs_error"
+        ],
+        "3D RMS of the specimen's dots, first photo (mm)": summary["specimen"][
+            "points_rms_first_mm"
+        ],
         "stiffness error from 0.2 % (%)": summary["stiffness"]["max_abs_error_percent_from_0.2%"],
         "precision, worst axis (mm)": max(summary["precision"]["mm"].values()),
         "element eps_a noise (1)": summary["element_eps_a_noise"],

@@ -40,10 +40,25 @@ def _print_demo(summary: dict) -> None:
             print(f"    {d}")
     else:
         print(f"  the rendered cell is the nominal one in test.toml ({cell['nominal']})")
+    for face, fit in cell.get("refined", {}).items():
+        pose = ", ".join(
+            f"{k} {v['value']:+.4f}" + (" (held)" if v["held"] else f" +/- {v['stderr']:.4f}")
+            for k, v in fit.items() if isinstance(v, dict)
+        )  # fmt: skip
+        state = "refined from the first frame" if fit["fitted"] else "NOT refined"
+        print(f"  the {face} face's cell axis {state} (mm, deg): {pose}")
     print(f"  stereotriax run test.toml: {summary['targets_tracked']} targets triangulated")
+    sp = summary.get("specimen")
+    if sp:
+        print(
+            f"  3D position error of the specimen's dots vs truth (RMS): "
+            f"{sp['points_rms_first_mm']:.4f} mm in the first photo, "
+            f"{sp['points_rms_mm']:.4f} mm over all frames ({sp['targets_scored']} targets)"
+        )
     print(
         "  axial strain error vs truth, largest over all frames: "
         f"{summary['axial_strain_max_abs_error']:.2e}"
+        + (f"; circumferential {sp['eps_theta_max_abs_error']:.2e}" if sp else "")
     )
     print(
         "  precision of stationary targets (1 sd per frame), displacements relative to "
@@ -180,9 +195,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument(
         "--laboratory",
         choices=("ideal", "typical"),
-        default="ideal",
-        help="the synthetic laboratory photographed: exactly as configured (ideal) or "
-        "departing as real ones do (typical: re-seated cell, warm water, distortion, ...)",
+        default="typical",
+        help="the synthetic laboratory photographed: departing from its configuration as "
+        "real ones do (typical, the default: re-seated cell, warm water, distortion, ...) "
+        "or exactly as configured (ideal)",
     )
     _verbose(demo)
     demo.set_defaults(func=_demo)

@@ -36,8 +36,9 @@ The project writers are reusable for any synthetic stage and rig:
 ``stereotriax calibrate`` and ``stereotriax run`` do on the folder). They photograph
 an actual laboratory (:class:`~stereotriax.synthetic.laboratory.Laboratory`,
 ``DemoSettings(laboratory="typical")``, ``stereotriax demo --laboratory typical``)
-and write the nominal one; the default is the ideal laboratory, exactly as its
-configuration says.
+and write the nominal one. The default is the typical laboratory, which departs from
+its configuration as real ones do (``Laboratory.typical()``); ``laboratory="ideal"``
+is the one exactly as its configuration says.
 """
 
 from __future__ import annotations
@@ -110,8 +111,8 @@ class DemoSettings:
     laboratory : {"ideal", "typical"} or Laboratory
         The actual laboratory photographed
         (:class:`~stereotriax.synthetic.laboratory.Laboratory`); the configuration
-        files hold the nominal one either way. Default "ideal": exactly as its
-        configuration says.
+        files hold the nominal one either way. Default "typical": departing from
+        its configuration as real ones do; "ideal": exactly as it says.
     distortion : {"none", "k1", "k1k2", "brown"} or None
         The lens distortion model the user types in ``calibrate.toml``; None:
         "k1k2" when the laboratory's lenses distort (what ``stereotriax calibrate``
@@ -124,7 +125,7 @@ class DemoSettings:
     monotonic_max: float = 0.02
     monotonic_intervals: tuple = ((0.002, 120.0), (0.02, 900.0))
     seed: int = 2026
-    laboratory: object = "ideal"
+    laboratory: object = "typical"
     distortion: str | None = None
 
     def __post_init__(self):
@@ -278,11 +279,32 @@ chunk = 25
     return text
 
 
-def _write_log(path: Path, stage, times: np.ndarray, delay: float, start, water_c=None) -> None:
-    """The test log at the photo times: at rest before ``delay``, then the stage's.
+# The loading frame logs every LOG_INTERVAL s for the whole test, from LOG_MARGIN s
+# before the first photo to as long after the last, as well as at each photo: photos
+# whose camera clock is a few seconds off (the typical laboratory's) still lie inside
+# the log and in no gap of it.
+LOG_INTERVAL = 60.0
+LOG_MARGIN = 60.0
 
-    ``water_c`` (n,): the cell water's temperature (degC) as logged, a column
-    ``water_C`` of its own.
+
+def log_times(times: np.ndarray) -> np.ndarray:
+    """The log's times (s) for photos at ``times``.
+
+    Every ``LOG_INTERVAL`` s from ``LOG_MARGIN`` s before the first photo to as long
+    after the last, and each photo's time.
+    """
+    times = np.asarray(times, float)
+    grid = np.arange(times[0] - LOG_MARGIN, times[-1] + LOG_MARGIN + 1e-9, LOG_INTERVAL)
+    return np.union1d(grid, times)
+
+
+def _write_log(path: Path, stage, times: np.ndarray, delay: float, start, water_c=None) -> None:
+    """The test log at ``times`` (:func:`log_times`).
+
+    At rest before ``delay``, then the stage's, held after its end.
+
+    ``water_c`` (n,): the cell water's temperature (degC) as logged at ``times``, a
+    column ``water_C`` of its own.
     """
     lg = stage.log
     t_stage = np.clip(times - delay, 0.0, None)
@@ -463,12 +485,13 @@ def write_test(
         laboratory=laboratory,
         cell_pressure=pressure,
     )
-    water = None if laboratory is None else laboratory.water_temperature_at(times)
+    t_log = log_times(times)
+    water = None if laboratory is None else laboratory.water_temperature_at(t_log)
     if water is not None and laboratory.thermometer_noise:
         if log_rng is None:
             raise ValueError("a laboratory with thermometer_noise needs log_rng")
         water = water + log_rng.normal(0.0, laboratory.thermometer_noise, water.shape)
-    _write_log(out / "log.csv", stage, times, delay, DEFAULT_START, water)
+    _write_log(out / "log.csv", stage, t_log, delay, DEFAULT_START, water)
     faces = {f.name: f.camera_names for f in rig.faces}
     (out / "test.toml").write_text(_test_toml(n_stationary, faces=faces, layout=layout))
     return out / "test.toml"
@@ -629,6 +652,57 @@ def _cell_fit(cell) -> dict:
             "miss_ratio": float(c["miss_ratio"]),
         }  # fmt: skip
     return out
+
+
+def specimen_errors(m, truth) -> dict:
+    """The measured 3D points and circumferential strain against the synthetic truth.
+
+    Every measured target is paired with its dot on the membrane by its grid label
+    (row, column), so a mis-numbered target counts as the error it is.
+
+    Parameters
+    ----------
+    m : Measurement
+        The run's results (:func:`results_curve`).
+    truth : _Truth
+        What :func:`make_project` rendered.
+
+    Returns
+    -------
+    dict
+        ``points_rms_mm``: RMS of the 3D distance from each measured target to its
+        true dot over all frames; ``points_rms_first_mm``: the same in the first
+        photo; ``eps_theta_max_abs_error``: the largest error of the face-averaged
+        circumferential strain over the frames (1); ``targets_scored``.
+    """
+    from stereotriax.synthetic import ground_truth
+
+    faces = tuple(str(f) for f in m.points.face.values)
+    deformation = _delayed(truth.stage.deformation, truth.delay)
+    gt = ground_truth(truth.specimen, deformation, truth.times, faces)
+    sq = []
+    for k, face in enumerate(faces):
+        vis = gt["visible"].values[k]
+        labels = zip(gt.face_row.values[k], gt.face_col.values[k], strict=True)
+        key = {(int(r), int(c)): i for i, (r, c) in enumerate(labels) if vis[i]}
+        p = m.points.sel(face=face)
+        idx = np.array([key.get((int(r), int(c)), -1)
+                        for r, c in zip(p.row.values, p.col.values, strict=True)])  # fmt: skip
+        keep = idx >= 0
+        meas = np.stack([p[a].values[:, keep] for a in "xyz"], -1)
+        true = np.stack([gt[a].values[:, k, idx[keep]] for a in "xyz"], -1)
+        sq.append(np.sum((meas - true) ** 2, axis=-1))
+    sq = np.concatenate(sq, axis=1)
+    t_stage = np.clip(truth.times - truth.delay, 0, None)
+    er_true = np.interp(t_stage, truth.stage.times, truth.stage.truth["eps_r"].values)
+    er = m.average["eps_theta"]
+    er = (er.mean("face") if "face" in er.dims else er).values
+    return {
+        "points_rms_mm": float(np.sqrt(np.nanmean(sq))),
+        "points_rms_first_mm": float(np.sqrt(np.nanmean(sq[0]))),
+        "eps_theta_max_abs_error": float(np.nanmax(np.abs(er - er_true))),
+        "targets_scored": int(np.isfinite(sq[0]).sum()),
+    }
 
 
 def stationary_strain_noise(strains: xr.Dataset, n_stationary: int, variable="eps_a") -> float:
@@ -793,6 +867,7 @@ def run_demo(out_dir="stereotriax-demo", *, settings: DemoSettings | None = None
             "refined": _cell_fit(m.cell),
         },
         "axial_strain_max_abs_error": float(np.max(np.abs(eps_img - eps_true))),
+        "specimen": specimen_errors(m, truth),
         "precision": _precision(m),
         "element_eps_a_noise": noise,
         "stiffness": stiff,

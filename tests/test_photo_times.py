@@ -233,7 +233,7 @@ def png_project(tmp_path_factory):
     root = tmp_path_factory.mktemp("png")
     settings = DemoSettings(
         n_stationary=2, stationary_interval=600.0, monotonic_max=0.002,
-        monotonic_intervals=((0.002, 600.0),),
+        monotonic_intervals=((0.002, 600.0),), laboratory="ideal",  # clocks that agree
     )  # fmt: skip
     truth = make_project(root, settings=settings)
     calibrate_config(root / "calibrate.toml")

@@ -262,6 +262,12 @@ def test_the_log_carries_bedding_noise_and_the_water_temperature(typical_project
     out, truth, _ = typical_project
     lab = truth.laboratory
     rows = np.genfromtxt(out / "log.csv", delimiter=",", names=True, dtype=None, encoding=None)
+    # the log runs every minute and at each photo: its rows at the photo times
+    start = np.datetime64("2026-01-05T09:00:00", "ms")
+    t_log = (rows["datetime"].astype("datetime64[ms]") - start) / np.timedelta64(1, "s")
+    assert t_log[0] < truth.times[0] and t_log[-1] > truth.times[-1]
+    rows = rows[np.isin(np.round(t_log, 3), np.round(truth.times, 3))]
+    assert rows.size == truth.times.size
     stage = truth.stage
     t_stage = np.clip(truth.times - truth.delay, 0, None)
     F = np.interp(t_stage, stage.times, stage.log["axial_load"].values)
@@ -300,10 +306,12 @@ def test_the_demo_is_one_argument_from_the_typical_laboratory():
 
     args = build_parser().parse_args(["demo", "--laboratory", "typical", "--quick"])
     assert args.laboratory == "typical"
-    assert build_parser().parse_args(["demo"]).laboratory == "ideal"  # the default, for now
+    assert build_parser().parse_args(["demo"]).laboratory == "typical"  # the default
+    assert build_parser().parse_args(["demo", "--laboratory", "ideal"]).laboratory == "ideal"
     settings = demo.DemoSettings(laboratory=args.laboratory)
     assert settings.laboratory == Laboratory.typical() and settings.distortion == "k1k2"
-    assert demo.DemoSettings().laboratory == Laboratory.ideal()
-    assert demo.DemoSettings().distortion == "none"
+    assert demo.DemoSettings() == settings
+    ideal = demo.DemoSettings(laboratory="ideal")
+    assert ideal.laboratory == Laboratory.ideal() and ideal.distortion == "none"
     with pytest.raises(ValueError, match="distortion must be one of"):
         demo.DemoSettings(distortion="fisheye")
