@@ -33,7 +33,11 @@ face mean with the element noise measured on the rest frames, and the stiffness.
 The project writers are reusable for any synthetic stage and rig:
 :func:`write_calibration` (the sheet, its photos per face and ``calibrate*.toml``),
 :func:`write_test` (photos, log and ``test.toml``) and :func:`measure_project` (what
-``stereotriax calibrate`` and ``stereotriax run`` do on the folder).
+``stereotriax calibrate`` and ``stereotriax run`` do on the folder). They photograph
+an actual laboratory (:class:`~stereotriax.synthetic.laboratory.Laboratory`,
+``DemoSettings(laboratory="typical")``, ``stereotriax demo --laboratory typical``)
+and write the nominal one; the default is the ideal laboratory, exactly as its
+configuration says.
 """
 
 from __future__ import annotations
@@ -52,6 +56,7 @@ from stereotriax import io
 
 __all__ = [
     "DemoSettings",
+    "demo_figure",
     "make_project",
     "measure_project",
     "run_demo",
@@ -100,7 +105,17 @@ class DemoSettings:
     monotonic_intervals : tuple of (strain, seconds)
         Photo interval up to each strain.
     seed : int
-        Seed of every random draw (noise of the photos).
+        Seed of every random draw (noise of the photos; the log's noise from a
+        stream of its own).
+    laboratory : {"ideal", "typical"} or Laboratory
+        The actual laboratory photographed
+        (:class:`~stereotriax.synthetic.laboratory.Laboratory`); the configuration
+        files hold the nominal one either way. Default "ideal": exactly as its
+        configuration says.
+    distortion : {"none", "k1", "k1k2", "brown"} or None
+        The lens distortion model the user types in ``calibrate.toml``; None:
+        "k1k2" when the laboratory's lenses distort (what ``stereotriax calibrate``
+        tells a user to type), else "none".
     """
 
     scale: float = 0.25
@@ -109,15 +124,29 @@ class DemoSettings:
     monotonic_max: float = 0.02
     monotonic_intervals: tuple = ((0.002, 120.0), (0.02, 900.0))
     seed: int = 2026
+    laboratory: object = "ideal"
+    distortion: str | None = None
+
+    def __post_init__(self):
+        from stereotriax._validation import check_choice
+        from stereotriax.camera import DISTORTION_MODELS
+        from stereotriax.synthetic.laboratory import Laboratory
+
+        lab = Laboratory.named(self.laboratory)
+        object.__setattr__(self, "laboratory", lab)
+        if self.distortion is None:
+            object.__setattr__(self, "distortion", "k1k2" if lab.distorts else "none")
+        check_choice("distortion", self.distortion, DISTORTION_MODELS)
 
     @classmethod
-    def quick(cls) -> DemoSettings:
-        """A smaller demo for tests: fewer frames, same resolution."""
-        return cls(
-            n_stationary=3,
-            monotonic_max=0.004,
-            monotonic_intervals=((0.002, 400.0), (0.004, 1200.0)),
-        )
+    def quick(cls, **changes) -> DemoSettings:
+        """A smaller demo for tests: fewer frames, same resolution (``changes`` on top)."""
+        opts = {
+            "n_stationary": 3,
+            "monotonic_max": 0.004,
+            "monotonic_intervals": ((0.002, 400.0), (0.004, 1200.0)),
+        }
+        return cls(**{**opts, **changes})
 
 
 # --- the delayed loading: rest frames first ---------------------------------------------
@@ -147,7 +176,9 @@ def _delayed(deformation, delay: float):
 # --- the project folder -------------------------------------------------------------
 
 
-def _calibrate_toml(sheet, cameras=("front_left", "front_right"), sfx: str = "") -> str:
+def _calibrate_toml(
+    sheet, cameras=("front_left", "front_right"), sfx: str = "", distortion: str = "none"
+) -> str:
     blocks = "".join(
         f'\n[[calibration.cameras]]\nname = "{n}"\nphotos = ["calibration{sfx}/{n}"]'
         + ("   # files, folders or glob patterns\n" if i == 0 else "\n")
@@ -163,7 +194,7 @@ output = "cameras{sfx}.json"          # the cameras file `stereotriax run` reads
 report = "calibration-report{sfx}"    # RMS, worst residuals, residual figures, camera centres
 cell_outer_radius = {sheet.outer_radius:g}          # mm: every camera must stand outside the cell
 rms_threshold = 0.3              # px: refuse a camera whose reprojection RMS is larger
-distortion = "none"              # "none", "k1", "k1k2" or "brown"
+distortion = "{distortion}"{" " * (18 - len(distortion))}# "none", "k1", "k1k2" or "brown"
 perspective_correction = true    # dots' image centroids corrected for perspective
 
 [calibration.sheet]
@@ -247,8 +278,12 @@ chunk = 25
     return text
 
 
-def _write_log(path: Path, stage, times: np.ndarray, delay: float, start) -> None:
-    """The test log at the photo times: at rest before ``delay``, then the stage's."""
+def _write_log(path: Path, stage, times: np.ndarray, delay: float, start, water_c=None) -> None:
+    """The test log at the photo times: at rest before ``delay``, then the stage's.
+
+    ``water_c`` (n,): the cell water's temperature (degC) as logged, a column
+    ``water_C`` of its own.
+    """
     lg = stage.log
     t_stage = np.clip(times - delay, 0.0, None)
     stamps = np.datetime64(start, "ms") + np.round(times * 1000).astype("timedelta64[ms]")
@@ -260,7 +295,12 @@ def _write_log(path: Path, stage, times: np.ndarray, delay: float, start) -> Non
         "volume_change": "{:.3f}",
     }
     values = {k: np.interp(t_stage, stage.times, lg[k].values) for k in cols}
-    lines = [",".join(LOG_COLUMNS[k] for k in ("time", *cols))]
+    names = [LOG_COLUMNS[k] for k in ("time", *cols)]
+    if water_c is not None:
+        cols["water_temperature"] = "{:.2f}"
+        values["water_temperature"] = np.asarray(water_c, float)
+        names.append("water_C")
+    lines = [",".join(names)]
     for i, s in enumerate(stamps):
         row = [str(s).replace("T", " ")] + [fmt.format(values[k][i]) for k, fmt in cols.items()]
         lines.append(",".join(row))
@@ -277,6 +317,8 @@ class _Truth:
     times: np.ndarray
     delay: float
     eps_a: np.ndarray  # true global axial strain at every photo
+    laboratory: object = None  # the actual laboratory (None: the rig as it is)
+    specimen: object = None
 
 
 def _face_files(rig) -> dict[str, str]:
@@ -285,7 +327,15 @@ def _face_files(rig) -> dict[str, str]:
     return {n: ("" if len(names) == 1 else f"-{n}") for n in names}
 
 
-def write_calibration(out_dir, rig, *, rng: np.random.Generator, noise=None) -> list[Path]:
+def write_calibration(
+    out_dir,
+    rig,
+    *,
+    rng: np.random.Generator,
+    noise=None,
+    laboratory=None,
+    distortion: str = "none",
+) -> list[Path]:
     """Write the calibration sheet, its photos and ``calibrate.toml`` for each face of a rig.
 
     The sheet is :class:`~stereotriax.sheet.CalibrationSheet` for the nominal cell,
@@ -294,6 +344,20 @@ def write_calibration(out_dir, rig, *, rng: np.random.Generator, noise=None) -> 
     face: ``sheet/``, ``calibration/<camera>/``, ``calibrate.toml`` (writing
     ``cameras.json``); several: the same names suffixed ``-<face>``, as a user who
     wraps the sheet on each face in turn would keep them.
+
+    Parameters
+    ----------
+    out_dir
+        The project folder.
+    rig
+        The nominal cameras and cell (:func:`stereotriax.synthetic.rig.paper_rig`).
+    rng, noise
+        Random generator and camera noise of the photos (None: the laboratory's).
+    laboratory : Laboratory, optional
+        The actual laboratory photographed (lenses, the sheet on the actual outer
+        radius); the sheet's CSV and ``calibrate.toml`` hold the nominal one.
+    distortion : str
+        The distortion model ``calibrate.toml`` asks for (what the user types).
 
     Returns
     -------
@@ -320,9 +384,10 @@ def write_calibration(out_dir, rig, *, rng: np.random.Generator, noise=None) -> 
             rng=rng,
             noise=noise,
             out_dir=out / f"calibration{sfx}",
+            laboratory=laboratory,
         )
         written.append(out / f"calibrate{sfx}.toml")
-        written[-1].write_text(_calibrate_toml(sheet, cams, sfx))
+        written[-1].write_text(_calibrate_toml(sheet, cams, sfx, distortion))
     return written
 
 
@@ -338,6 +403,8 @@ def write_test(
     delay: float = 0.0,
     n_stationary: int = 0,
     layout: str = "square",
+    laboratory=None,
+    log_rng: np.random.Generator | None = None,
 ) -> Path:
     """Write a test's ``photos/<camera>/``, ``log.csv`` and ``test.toml``.
 
@@ -360,6 +427,13 @@ def write_test(
         The first photos, at rest, that ``test.toml`` names ``stationary`` (0: none).
     layout
         The membrane's dot grid, ``"square"`` or ``"staggered"``.
+    laboratory : Laboratory, optional
+        The actual laboratory photographed (:func:`render_series` with the stage's
+        true cell pressure at each photo); ``test.toml`` holds the nominal one. With
+        a water temperature, ``log.csv`` has a column ``water_C`` (the logged
+        temperature, with the laboratory's thermometer noise from ``log_rng``).
+    log_rng : numpy.random.Generator, optional
+        The log's own random stream (the thermometer's noise).
 
     Returns
     -------
@@ -372,6 +446,11 @@ def write_test(
     out.mkdir(parents=True, exist_ok=True)
     times = np.asarray(times, float)
     deformation = _delayed(stage.deformation, delay) if delay else stage.deformation
+    pressure = None
+    if laboratory is not None:
+        source = stage.truth if "cell_pressure" in stage.truth else stage.log
+        t_stage = np.clip(times - delay, 0.0, None)
+        pressure = np.interp(t_stage, stage.times, source["cell_pressure"].values)
     render_series(
         rig,
         specimen,
@@ -381,8 +460,15 @@ def write_test(
         noise=noise,
         out_dir=out / "photos",
         start=DEFAULT_START,
+        laboratory=laboratory,
+        cell_pressure=pressure,
     )
-    _write_log(out / "log.csv", stage, times, delay, DEFAULT_START)
+    water = None if laboratory is None else laboratory.water_temperature_at(times)
+    if water is not None and laboratory.thermometer_noise:
+        if log_rng is None:
+            raise ValueError("a laboratory with thermometer_noise needs log_rng")
+        water = water + log_rng.normal(0.0, laboratory.thermometer_noise, water.shape)
+    _write_log(out / "log.csv", stage, times, delay, DEFAULT_START, water)
     faces = {f.name: f.camera_names for f in rig.faces}
     (out / "test.toml").write_text(_test_toml(n_stationary, faces=faces, layout=layout))
     return out / "test.toml"
@@ -397,14 +483,15 @@ def make_project(out_dir, *, settings: DemoSettings | None = None):
         The synthetic truth (cameras, stage, law), for scoring only.
     """
     from stereotriax import synthetic
-    from stereotriax.synthetic.noise import CameraNoise
     from stereotriax.synthetic.rig import paper_rig
 
     s = settings or DemoSettings()
+    lab = s.laboratory
     rng = np.random.default_rng(s.seed)
+    log_rng = np.random.default_rng([s.seed, 21])  # the log's own stream
     rig = paper_rig(scale=s.scale, faces=("front",))
-    noise = CameraNoise()
-    write_calibration(out_dir, rig, rng=rng, noise=noise)
+    noise = lab.camera_noise
+    write_calibration(out_dir, rig, rng=rng, noise=noise, laboratory=lab, distortion=s.distortion)
     specimen = synthetic.Specimen()
     law = synthetic.ModifiedHyperbola.kasaoka()
     stage = synthetic.monotonic_undrained(
@@ -413,6 +500,8 @@ def make_project(out_dir, *, settings: DemoSettings | None = None):
         intervals=s.monotonic_intervals,
         height=specimen.height,
         radius=specimen.radius,
+        apparatus=lab.apparatus,
+        rng=log_rng if lab.log_noise else None,
     )
     delay = s.n_stationary * s.stationary_interval
     times = np.concatenate(
@@ -428,9 +517,20 @@ def make_project(out_dir, *, settings: DemoSettings | None = None):
         noise=noise,
         delay=delay,
         n_stationary=s.n_stationary,
+        laboratory=lab,
+        log_rng=log_rng,
     )
     eps_true = np.interp(np.clip(times - delay, 0, None), stage.times, stage.truth["eps_a"].values)
-    return _Truth(rig=rig, stage=stage, law=law, times=times, delay=delay, eps_a=eps_true)
+    return _Truth(
+        rig=lab.actual_rig(rig),
+        stage=stage,
+        law=law,
+        times=times,
+        delay=delay,
+        eps_a=eps_true,
+        laboratory=lab,
+        specimen=specimen,
+    )
 
 
 def measure_project(out_dir) -> tuple[dict, Path]:
@@ -507,6 +607,30 @@ def _cell_difference(rig_cell) -> list[str]:
     return out
 
 
+def _first_test_cell(truth):
+    """The actual cell of the first test photo (for the summary)."""
+    p0 = float(truth.stage.truth["cell_pressure"].values[0])
+    return truth.laboratory.test_cell(truth.rig.cell, 0.0, p0)
+
+
+def _cell_fit(cell) -> dict:
+    """The refined pose of each face's cell (the results' ``cell`` group), for the summary."""
+    from stereotriax.cellfit import PARAMETERS
+
+    out = {}
+    for face in cell["face"].values:
+        c = cell.sel(face=face)
+        out[str(face)] = {
+            "fitted": int(c["cell_fit_status"]) == 0,
+            **{p: {"value": float(c[f"cell_{p}"]), "stderr": float(c[f"cell_{p}_stderr"]),
+                   "held": bool(c[f"cell_{p}_held"])} for p in PARAMETERS},
+            "position_stderr_mm": float(c["cell_position_stderr"]),
+            "miss_ratio_nominal": float(c["miss_ratio_nominal"]),
+            "miss_ratio": float(c["miss_ratio"]),
+        }  # fmt: skip
+    return out
+
+
 def stationary_strain_noise(strains: xr.Dataset, n_stationary: int, variable="eps_a") -> float:
     """One element's strain noise, measured on the rest frames against the first photo.
 
@@ -542,6 +666,45 @@ def _precision(m) -> dict:
             "relative_mm": both["relative"], "drift_mm": both["drift"]}  # fmt: skip
 
 
+def demo_figure(strains, curve, *, noise: float, minutes: float, secant, max_strain: float):
+    """The demo's ``demo.png``: the front face's strain map and the stiffness curve.
+
+    Parameters
+    ----------
+    strains
+        Element strains of the run (:attr:`Measurement.strains`), last frame mapped.
+    curve
+        :func:`results_curve`'s ``eps_a`` (1) and ``E_sec`` (MPa) over ``time``.
+    noise
+        One element's axial strain noise (:func:`stationary_strain_noise`, a fraction).
+    minutes
+        Time of the last frame since loading began (min), for the title.
+    secant
+        The truth's secant modulus (MPa) as a function of strain (1), drawn as a line.
+    max_strain
+        Largest strain of the loading (1): the truth's line ends there.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Detached from pyplot (the user's backend is left alone): save it or drop it.
+    """
+    from stereotriax import plot
+    from stereotriax.plot import _Detached
+
+    fig, axes = _Detached.subplots(1, 2, figsize=(11, 4.5), layout="constrained")
+    eps, E = curve["eps_a"].values, curve["E_sec"].values
+    plot.strain_map(
+        strains, "eps_a", face="front", ax=axes[0], radius=37.5, centre="mean", noise=noise,
+        title=f"front face, undrained loading, t = {minutes:.0f} min\n"
+        f"axial strain (face mean {100 * eps[-1]:.2f} %)",
+    )  # fmt: skip
+    ok = np.isfinite(E) & (eps > 1e-5)
+    e = np.logspace(-5, math.log10(max_strain), 60)
+    plot.degradation_curve(eps[ok], E[ok], ax=axes[1], label="images", truth=(e, secant(e)))
+    return fig
+
+
 def run_demo(out_dir="stereotriax-demo", *, settings: DemoSettings | None = None) -> dict:
     """Write the demo project, calibrate and measure it as a user would, score it.
 
@@ -564,11 +727,6 @@ def run_demo(out_dir="stereotriax-demo", *, settings: DemoSettings | None = None
     """
     import json
 
-    from stereotriax.plot import _Detached
-
-    plt = _Detached()  # figures to files: the user's matplotlib backend is left alone
-
-    from stereotriax import plot
     from stereotriax.config import calibrate_config, run_config
 
     s = settings or DemoSettings()
@@ -613,20 +771,11 @@ def run_demo(out_dir="stereotriax-demo", *, settings: DemoSettings | None = None
     }
     noise = stationary_strain_noise(m.strains, s.n_stationary)
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), layout="constrained")
-    minutes = (truth.times[-1] - truth.delay) / 60.0
-    plot.strain_map(
-        m.strains, "eps_a", face="front", ax=axes[0], radius=37.5, centre="mean", noise=noise,
-        title=f"front face, undrained loading, t = {minutes:.0f} min\n"
-        f"axial strain (face mean {100 * eps_img[-1]:.2f} %)",
+    fig = demo_figure(
+        m.strains, curve, noise=noise, minutes=(truth.times[-1] - truth.delay) / 60.0,
+        secant=truth.law.secant, max_strain=s.monotonic_max,
     )  # fmt: skip
-    ok = np.isfinite(E_img) & (eps_img > 1e-5)
-    e = np.logspace(-5, math.log10(s.monotonic_max), 60)
-    plot.degradation_curve(
-        eps_img[ok], E_img[ok], ax=axes[1], label="images", truth=(e, truth.law.secant(e))
-    )
     fig.savefig(out / "demo.png", dpi=110)
-    plt.close(fig)
 
     summary = {
         "out_dir": str(out),
@@ -634,9 +783,14 @@ def run_demo(out_dir="stereotriax-demo", *, settings: DemoSettings | None = None
         "scale": s.scale,
         "targets_tracked": int(np.isfinite(m.points["x"].isel(time=0)).sum()),
         "calibration": calib,
+        "laboratory": {
+            "name": truth.laboratory.name,
+            "departures": truth.laboratory.departures(),
+        },
         "cell": {
             "nominal": dict(NOMINAL_CELL),
-            "rendered_differs": _cell_difference(truth.rig.cell),
+            "rendered_differs": _cell_difference(_first_test_cell(truth)),
+            "refined": _cell_fit(m.cell),
         },
         "axial_strain_max_abs_error": float(np.max(np.abs(eps_img - eps_true))),
         "precision": _precision(m),

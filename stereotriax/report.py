@@ -13,7 +13,10 @@ skipped, with a log message):
 * ``stiffness.png``: secant Young's modulus against log axial strain, per frame and
   on the degradation curve's bins (error bars: their standard uncertainty, random and
   systematic in quadrature, when the run has it);
-* ``precision.png``: the scatter of the stationary frames (1 sd per frame, mm).
+* ``precision.png``: the scatter of the stationary frames (1 sd per frame, mm);
+* ``cell.txt``: the cell's pose each face looked through, as refined from the first
+  frame, with its standard errors (:mod:`stereotriax.cellfit`), and the stereo guard's
+  ratios.
 
 matplotlib is imported only here, with the non-interactive Agg backend.
 """
@@ -26,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["default_frames", "write_report"]
+__all__ = ["cell_text", "default_frames", "report_figures", "write_report"]
 
 log = logging.getLogger(__name__)
 
@@ -84,36 +87,94 @@ def write_report(
     list of pathlib.Path
         The figures written.
     """
+    folder = Path(folder)
+    figures = report_figures(m, frames=frames, radius=radius)
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, fig in figures.items():
+        path = folder / f"{name}.png"
+        fig.savefig(path, dpi=dpi)
+        written.append(path)
+    if getattr(m, "cell", None) is not None:
+        (folder / "cell.txt").write_text(cell_text(m.cell))
+        written.append(folder / "cell.txt")
+    log.info("report: %d file(s) in %s", len(written), folder)
+    return written
+
+
+def report_figures(m, *, frames: Sequence[int] | None = None, radius: float | None = None):
+    """The figures of the run report, by name, without writing them.
+
+    Parameters are those of :func:`write_report`.
+
+    Returns
+    -------
+    dict of str to matplotlib.figure.Figure
+        ``strain_map_<face>``, ``strain_uncertainty_<face>`` (a run with its
+        uncertainty), ``axial_strain``, ``q_strain``, ``stiffness`` and
+        ``precision``, those the measurement has the data for; detached figures (no
+        pyplot state, the user's backend left alone).
+    """
     from stereotriax.plot import _Detached
 
-    plt = _Detached()  # figures to files: the user's matplotlib backend is left alone
-
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    plt = _Detached()
     n = m.points.sizes["time"]
     if frames is None:
         frames = default_frames(n)
     bad = [f for f in frames if not -n <= int(f) < n]
     if bad:
         raise ValueError(f"frames {bad} are outside the series of {n} frames")
-    written = []
-
-    def save(fig, name):
-        path = folder / name
-        fig.savefig(path, dpi=dpi)
-        plt.close(fig)
-        written.append(path)
-
-    _strain_maps(m, frames, radius, save, plt)
+    figures = dict(_strain_maps(m, frames, radius, plt))
     for draw in (_axial_strain, _q_strain, _stiffness, _precision):
         fig = draw(m, plt)
         if fig is not None:
-            save(fig, f"{draw.__name__.strip('_')}.png")
-    log.info("report: %d figure(s) in %s", len(written), folder)
-    return written
+            figures[draw.__name__.strip("_")] = fig
+    return figures
 
 
-def _strain_maps(m, frames, radius, save, plt) -> None:
+def cell_text(cell) -> str:
+    """The ``cell`` group of a measurement in words: per face, the pose found.
+
+    Examples
+    --------
+    >>> import xarray as xr
+    >>> text = cell_text(xr.Dataset({"cell_fit_status": ("face", [1])}, coords={"face": ["a"]}))
+    >>> text.splitlines()
+    ['face a: the cell as typed (not refined)']
+    """
+    units = {"offset_x": "mm", "offset_z": "mm", "tilt_x": "deg", "tilt_z": "deg"}
+    lines = []
+    for face in cell["face"].values:
+        c = cell.sel(face=face)
+        if int(c["cell_fit_status"]) != 0:
+            lines.append(f"face {face}: the cell as typed (not refined)")
+            continue
+        lines.append(
+            f"face {face}: the cell's axis refined from the first frame "
+            f"({int(c['cell_fit_targets'])} targets, residual {float(c['cell_residual_px']):.3g} "
+            f"px, {float(c['cell_residual_nominal_px']):.3g} px through the typed cell), at "
+            f"y = {float(c['cell_reference_height']):.1f} mm:"
+        )
+        held = "  (held as typed: these views cannot tell it from the water's index)"
+        for p, u in units.items():
+            lines.append(
+                f"  {p:9s} {float(c[f'cell_{p}']):+.4f} +/- {float(c[f'cell_{p}_stderr']):.4f} "
+                f"{u}{held if int(c[f'cell_{p}_held']) else ''}"
+            )
+        lines.append(
+            f"  positions: +/- {float(c['cell_position_stderr']):.3f} mm (1 sd) from the pose; "
+            f"guard ratio {float(c['miss_ratio_nominal']):.2g} through the typed cell, "
+            f"{float(c['miss_ratio']):.2g} through the refined one"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _strain_maps(m, frames, radius, plt):
+    """``(name, figure)`` of each face's strain maps, and their uncertainty beside them.
+
+    A row per component on one colour scale (the 1st to 99th percentile of the frames
+    shown) with one bar, so the frames compare at a glance.
+    """
     from stereotriax import plot
 
     names = ("eps_a", "eps_r", "eps_theta")
@@ -122,15 +183,25 @@ def _strain_maps(m, frames, radius, save, plt) -> None:
         fig, axes = plt.subplots(
             len(names),
             len(frames),
-            figsize=(4.2 * len(frames), 3.6 * len(names)),
+            figsize=(3.9 * len(frames) + 1.0, 3.6 * len(names)),
             layout="constrained",
             squeeze=False,
         )
         for i, var in enumerate(names):
+            shown = 100 * one[var].isel(time=[int(t) for t in frames]).values
+            lo = hi = None  # a uniform or empty row: each map chooses its scale
+            if np.isfinite(shown).any() and np.nanpercentile(shown, 99) > np.nanpercentile(
+                shown, 1
+            ):
+                lo, hi = np.nanpercentile(shown, [1, 99])
             for j, t in enumerate(frames):
-                ax = plot.strain_map(one, var, time=int(t), ax=axes[i, j], radius=radius)
+                bar = True if lo is None else (axes[i, :] if j == len(frames) - 1 else False)
+                ax = plot.strain_map(
+                    one, var, time=int(t), ax=axes[i, j], radius=radius, vmin=lo, vmax=hi,
+                    colorbar=bar,
+                )  # fmt: skip
                 ax.set_title(f"{face}: {var} at frame {int(t) % one.sizes['time']}")
-        save(fig, f"strain_map_{face}.png")
+        yield f"strain_map_{face}", fig
         if all(f"{v}_random_error" in one for v in names):  # the uncertainty beside it
             t = int(frames[-1])  # the last map's frame: one row, the figure's cost a third
             fig, axes = plt.subplots(
@@ -142,7 +213,7 @@ def _strain_maps(m, frames, radius, save, plt) -> None:
                     one, f"{var}_random_error", time=t, ax=axes[0, j], radius=radius
                 )
                 ax.set_title(f"{face}: random sd of {var}, frame {t % one.sizes['time']}")
-            save(fig, f"strain_uncertainty_{face}.png")
+            yield f"strain_uncertainty_{face}", fig
 
 
 def _axial_strain(m, plt):

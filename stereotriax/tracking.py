@@ -51,8 +51,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
-from collections.abc import Sequence
 
 import numpy as np
 import xarray as xr
@@ -61,9 +59,10 @@ from tqdm.auto import tqdm
 
 from stereotriax import _tracking_errors as errors
 from stereotriax import subpixel as sp
+from stereotriax._frames import _Frames
 from stereotriax._neighbours import mistracks, neighbour_affine
 from stereotriax._validation import check_choice
-from stereotriax.errors import ImageReadError, TrackingError
+from stereotriax.errors import TrackingError
 from stereotriax.vocabulary import STATUS, annotate
 
 __all__ = ["HybridTracker", "TrackingSession"]
@@ -82,65 +81,6 @@ TEMPLATES = ("reference", "previous", "auto")
 PTV_MODES = ("auto", "always")
 GRADIENTS = ("central", "spline")
 SUBSET_PIXELS = ("edge", "all")
-
-
-# --- frame sources --------------------------------------------------------------------
-
-
-class _Frames:
-    """Random access to frames given as arrays, image paths or a dask array.
-
-    An :class:`~stereotriax.io.ImageSeries` is a sequence of paths decoded on access.
-    An item that is None (no photo) or an :class:`~stereotriax.io.FrameFlag` (a photo
-    a checked series skips) is returned as a FrameFlag: the frame is flagged, not
-    tracked.
-    """
-
-    def __init__(self, frames):
-        self._dask = type(frames).__module__.split(".")[0] == "dask"
-        if self._dask or isinstance(frames, np.ndarray):
-            if frames.ndim != 3:
-                raise ValueError(
-                    f"frames as an array must have shape (time, height, width); got {frames.shape}"
-                )
-        elif isinstance(frames, (str, os.PathLike)) or not isinstance(frames, Sequence):
-            raise TypeError(
-                "frames must be a sequence of 2D arrays or image paths, a (time, height, "
-                f"width) array or a dask array; got {type(frames).__name__}"
-            )
-        self._frames = frames
-
-    def __len__(self) -> int:
-        return len(self._frames)
-
-    def __getitem__(self, i: int):
-        """Frame ``i``: a 2D array, or the FrameFlag of a photo to skip (io.check_series)."""
-        item = self._frames[i]
-        if self._dask:
-            item = item.compute()
-        if item is None or type(item).__name__ == "FrameFlag":
-            from stereotriax.io import FrameFlag
-
-            if item is None:
-                return FrameFlag(status="missing", reason=f"frame {i} is None (no photo)")
-            return item
-        if isinstance(item, (str, os.PathLike)):
-            # io.read_image refuses truncated JPEGs, which OpenCV fills with grey
-            from stereotriax.io import read_image
-
-            try:
-                return read_image(item, grey=True)
-            except ImageReadError as exc:
-                raise ImageReadError(f"frame {i}: {exc}") from exc
-        arr = np.asarray(item)
-        if arr.ndim != 2:
-            raise ValueError(
-                f"frame {i} has shape {arr.shape}; frames must be 2D greyscale images "
-                "(convert colour images first, e.g. cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))"
-            )
-        if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
-            raise TypeError(f"frame {i} has dtype {arr.dtype}; expected a real numeric image")
-        return arr
 
 
 def _polarity(win):
@@ -196,7 +136,11 @@ class HybridTracker:
         ``"biquadratic"`` beyond a few per cent of strain.
     subset_radius : int, optional
         Half side (pixel) of the square correlation subset; default
-        ``ceil(1.2 r + 5)`` with ``r`` the dot radius from ``start``'s ``area``.
+        ``ceil(1.2 r + 5)`` with ``r`` the dot radius from ``start``'s ``area``. With
+        the default ``subset_pixels="edge"`` the subset need only hold the dot's edge
+        band: a tighter (``ceil(r + 4)``) and a wider (``ceil(1.6 r + 8)``) rule give
+        the same errors to 1e-4 px at every dot size from 5 to 40 px
+        (``benchmarks/subpixel_real.py``).
     search : int
         Sub-pixel correlation is searched only +/- ``search`` px around the PTV estimate
         (paper: 1 or 2).
@@ -218,13 +162,14 @@ class HybridTracker:
         contrast, are measured like the others.
     order : {3, 5}
         B-spline order of the ``"icgn"`` interpolant. Quintic (default): on real
-        photographs of dots moved by exact sub-pixel steps
-        (``benchmarks/subpixel_real.py``) max ``|bias|`` <= 0.001 px and an RMS error
-        within 1.00x of a plain full-subset quintic IC-GN; on synthetic sharp dots
-        ``|bias|`` <= 0.0005 px (``benchmarks/subpixel.py``). Cubic: the fast option, about
-        0.75x the per-frame cost (``benchmarks/tracking.py``), with up to 0.003 px of
-        phase-locked bias on real photographs and an RMS error up to 1.6x the
-        reference on dots ~20 px across.
+        photographs of dots 5 to 40 px across moved by exact sub-pixel steps
+        (``benchmarks/subpixel_real.py``) max ``|bias|`` <= 0.0017 px at 5 px and
+        <= 0.001 px from 7 px up, and an RMS error 0.75-1.03x that of a plain
+        full-subset quintic IC-GN; on synthetic sharp dots ``|bias|`` <= 0.0005 px
+        (``benchmarks/subpixel.py``). Cubic: the fast option, about 0.75x the
+        per-frame cost (``benchmarks/tracking.py``), with up to 0.0037 px of
+        phase-locked bias on real photographs (5 px dots) and an RMS error up to 1.7x
+        the reference (dots 20-28 px across).
     max_iter : int
         IC-GN iteration limit.
     tol : float
@@ -240,11 +185,20 @@ class HybridTracker:
     gradient : {"central", "spline"}
         Reference gradients of the ``"icgn"`` template: central differences
         (default) or the derivative of the B-spline interpolant; the latter raises the
-        RMS error on real photographs by about half (``subpixel.icgn_reference``).
+        RMS error on real photographs 1.0-1.7x at dots 5-28 px across and 6x at 40 px,
+        and the largest bias up to 0.0028 px (``benchmarks/subpixel_real.py``).
     subset_pixels : {"edge", "all"}
-        ``"edge"`` (default): only the subset pixels near the dot's edge enter the
-        correlation (``subpixel.icgn_reference``); ``"all"``: every pixel of the
-        square subset, measured no more accurate and slower.
+        ``"edge"`` (default): only the pixels of the edge band of the dot at the
+        subset's centre enter the correlation, none of a neighbouring dot
+        (``subpixel.icgn_reference``); ``"all"``: every pixel of the square subset (a
+        plain full-subset IC-GN). Measured on real photographs resampled to dots 5 to
+        40 px across, 2.4 diameters apart (``benchmarks/subpixel_real.py``): where the
+        subset holds the dot alone (dots 7-28 px) the two agree (max ``|bias|``
+        <= 0.0015 px, RMS within 1 % of each other; at 40 px ``"all"`` has 1.2x the
+        RMS error), ``"all"`` at 1.5-2x the time per target; where the dots are small
+        and close, the square subset cuts the neighbours' edges and ``"all"`` is biased
+        (5 px dots: max ``|bias|`` 0.0087 px and 2.4x the RMS error of a plain IC-GN on
+        a 21 x 21 subset, against 0.0017 px and 0.75x for ``"edge"``).
     covariance : bool
         Also give each measured position its random error: the 2x2 covariance of
         ``(u, v)`` from the correlation itself (the match's residual and the
@@ -404,9 +358,9 @@ class HybridTracker:
 
         :meth:`track` is one session run over a whole series. A session instead keeps
         the tracking state (positions, velocities, templates) between calls of
-        :meth:`TrackingSession.advance`, and can be pickled between them: a long run
-        checkpointed after every chunk resumes exactly where it stopped, with results
-        identical to a run that never stopped.
+        :meth:`TrackingSession.advance`; a checkpointed run writes that state as data
+        after every chunk (arrays and JSON, never a pickle) and resumes exactly where
+        it stopped, with results identical to a run that never stopped.
 
         Parameters
         ----------
@@ -625,20 +579,10 @@ class _Run:
     """State of one ``track`` call (positions, templates); discarded afterwards.
 
     Every field is declared in ``__init__``; :meth:`first_frame` fills the per-target
-    state from frame 0, :meth:`step` advances it. A :class:`TrackingSession` pickles
-    its ``_Run`` between chunks (the checkpoints).
+    state from frame 0, :meth:`step` advances it. Checkpoints keep it between chunks as
+    data, each field declared with its dtype and shape in ``_session_state`` (a field
+    added here must be declared there too).
     """
-
-    #: fields a checkpoint written before they were declared here may lack
-    _LATE_FIELDS = (
-        ("ref", None),
-        ("ext", None),
-        ("tmpl", None),
-        ("tmpl_ok", None),
-        ("trusted", None),
-        ("reseeded", False),
-        ("errors", None),
-    )
 
     def __init__(self, cfg: HybridTracker, first: np.ndarray, pos0: np.ndarray, area):
         n = len(pos0)
@@ -678,10 +622,6 @@ class _Run:
         self.contrast_t0 = np.zeros(n)  # each target's own max - min
         #: the random errors' state (HybridTracker(covariance=True)), else None
         self.errors = errors.ErrorState.start(n) if cfg.covariance else None
-
-    def __setstate__(self, state):
-        self.__dict__.update(dict(self._LATE_FIELDS))
-        self.__dict__.update(state)
 
     def _probe_area(self, img, pos):
         half = int(min(40, (min(img.shape) - 1) // 2))

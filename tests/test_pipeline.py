@@ -20,7 +20,13 @@ SCALE = 0.25
 
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory):
-    """A short rendered series: front face through the cell, homogeneous compression."""
+    """A short rendered series: front face through the cell, homogeneous compression.
+
+    A machinery test: measured with the rig's true cameras and cell, on photos without
+    sensor noise, so every number below is deterministic (no seed to vary): what the
+    chain from photos to points adds to a perfect calibration. tests/test_runflow.py and
+    tests/test_demo.py measure noisy photos with cameras calibrated from sheet photos.
+    """
     out = tmp_path_factory.mktemp("lab")
     specimen = synthetic.Specimen()
     rig = rigmod.paper_rig(scale=SCALE, faces=("front",))
@@ -64,13 +70,14 @@ def test_measure_recovers_strain(lab, serial):
     assert pts.sizes["face"] == 1 and pts.sizes["target"] > 150
     assert pts["x"].attrs["units"] == "mm"
     eps = serial.axial["eps_a"].sel(domain="whole").isel(face=0).values
-    assert_allclose(eps, lab["eps"], rtol=0, atol=2e-5)  # 0.002 % strain
-    # the element strains agree with the homogeneous field
+    assert_allclose(eps, lab["eps"], rtol=0, atol=2e-5)  # 0.002 % strain (6.8e-6 measured)
+    # the element strains agree with the homogeneous field (0.16 % measured)
     e_a = serial.strains["eps_a"].isel(time=-1).median().item()
-    assert_allclose(e_a, lab["eps"][-1], rtol=0.02)
+    assert_allclose(e_a, lab["eps"][-1], rtol=0.005)
     assert serial.precision is not None
     rel = serial.precision.sel(reference="relative", window=1)
-    assert float(rel["mean_sd_z"].max()) < 0.01  # mm, at 1/4 of the paper's resolution
+    # noise-free photos at rest are one photo: the points do not move (0 measured)
+    assert float(rel["mean_sd_z"].max()) < 1e-6  # mm
 
 
 def test_points_match_ground_truth_labels(lab, serial):
@@ -198,8 +205,26 @@ def test_distributed_equals_serial(lab, serial, split_serial):
 
 
 def test_time_split_resumes_from_its_chunks(lab, split_serial, tmp_path):
+    import pickle
+    from concurrent.futures import ThreadPoolExecutor
+
+    from stereotriax.rig import Checkpoint
+
     ckpt = tmp_path / "ckpt"
-    first = _test(lab, split="time").measure(lab["images"], times=lab["times"], checkpoint=ckpt)
+    # the first five photos, then all seven: the partial chunk [3, 5) goes on from its
+    # saved session to [3, 6), and [6, 7) is new, as if the series had been whole
+    five = {c: ps[:5] for c, ps in lab["images"].items()}
+    _test(lab, split="time").measure(five, times=lab["times"][:5], checkpoint=ckpt)
+    # ... extended by jobs on an executor, as a process pool or a dask cluster runs them
+    for chunks in (
+        Checkpoint(ckpt).open(_test(lab, split="time"), five, lab["times"][:5], None).values()
+    ):
+        job = chunks.detached()
+        assert pickle.loads(pickle.dumps(job)).manifests == chunks.manifests  # travels
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        first = _test(lab, split="time").measure(
+            lab["images"], times=lab["times"], checkpoint=ckpt, executor=pool
+        )
     assert len(list(ckpt.glob("*.chunk*.nc"))) == 2 * 3  # two cameras, three chunks
     victim = sorted(ckpt.glob("*.chunk00001.nc"))[0]
     victim.unlink()  # as if the run had died before this chunk was written

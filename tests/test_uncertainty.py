@@ -421,21 +421,26 @@ def test_measure_uncertainty_off_is_bit_identical_and_on_is_linked(small_lab):
 
 
 def test_configuration_tables_build_the_inputs_and_refuse_unknown_keys():
+    from stereotriax._schema import uncertainty_table
     from stereotriax.config import _uncertainty
     from stereotriax.errors import ConfigurationError
 
-    cfg = {"uncertainty": {"print_scale": 0.001, "cell": {"outer_radius": 0.2},
-                           "log": {"axial_load": {"resolution": 0.001}}}}  # fmt: skip
-    inputs, log_unc = _uncertainty(cfg, True, {})
+    table = uncertainty_table().read(
+        {"print_scale": 0.001, "cell": {"outer_radius": 0.2},
+         "log": {"axial_load": {"resolution": 0.001}}}
+    )  # fmt: skip
+    inputs, log_unc = _uncertainty({"uncertainty": table}, True, {})
     assert inputs.print_scale == 0.001 and inputs.cell.names == ("outer_radius",)
-    assert log_unc.random("axial_load") > 0
-    assert _uncertainty(cfg, False, {}) == (None, None)
+    assert np.sqrt(inputs.cell.covariance[0, 0]) == 0.2
+    assert log_unc.random("axial_load") == pytest.approx(0.001 / np.sqrt(12))
+    assert _uncertainty({"uncertainty": table}, False, {}) == (None, None)
     for bad, key in (
-        ({"uncertainty": {"print_sacle": 0.1}}, "print_sacle"),
-        ({"uncertainty": {"cell": {"radius": 0.1}}}, "radius"),
-        ({"uncertainty": {"log": {"load": {}}}}, "load"),
+        ({"print_sacle": 0.1}, "print_sacle"),
+        ({"cell": {"radius": 0.1}}, "radius"),
+        ({"log": {"load": {}}}, "load"),
+        ({"log": {"axial_load": {"resolution": -1.0}}}, "resolution"),
     ):
         with pytest.raises(ConfigurationError, match=key):
-            _uncertainty(bad, True, {})
-    with pytest.raises(ConfigurationError, match="true or false"):
-        _uncertainty({}, "yes", {})
+            uncertainty_table().read(bad)
+    with pytest.raises(ConfigurationError, match="covariance"):
+        _uncertainty({}, True, {"cameras.json": {"front_left": {"names": ["fx"]}}})

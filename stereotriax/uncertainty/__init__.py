@@ -21,11 +21,12 @@ systematic
     every target and frame, not a per-point noise. It is carried as *generators*
     (:class:`Generator`), independent unit-variance directions in the space of the
     cameras' parameters (:class:`CalibrationCovariance`, from the refinement's Jacobian
-    and residuals), the cell's (:class:`ParameterCovariance`, stated by the user or
-    from a self-calibration), the sheet's print scale and dot diameter (stated
-    tolerances) and the membrane's dot diameter; every quantity's systematic error is
-    the vector of its derivatives along them (its *loadings*, by finite differences of
-    the whole chain: triangulation, strains, regression). Most of it cancels in
+    and residuals), the cell's (:class:`ParameterCovariance`, stated by the user, its
+    pose's from the refinement of the first frame, :func:`cell_fit_covariance`), the
+    sheet's print scale and dot diameter (stated tolerances) and the membrane's dot
+    diameter; every quantity's systematic error is the vector of its derivatives along
+    them (its *loadings*, by finite differences of the whole chain: triangulation,
+    strains, regression). Most of it cancels in
     displacements and strains; :func:`cancellation` says how much.
 
 Nothing here knows the synthetic truth: the inputs are what a user has (photos,
@@ -35,6 +36,7 @@ calibration files, stated tolerances).
 from stereotriax.uncertainty._parameters import (
     CAMERA_PARAMETERS,
     CELL_PARAMETERS,
+    POSE_PARAMETERS,
     CalibrationCovariance,
     Generator,
     ParameterCovariance,
@@ -42,6 +44,7 @@ from stereotriax.uncertainty._parameters import (
     calibration_covariance,
     camera_from_vector,
     camera_vector,
+    cell_fit_covariance,
     cell_from_vector,
     generators,
     sheet_scale_derivative,
@@ -74,6 +77,7 @@ __all__ = [
     "CAMERA_PARAMETERS",
     "CELL_PARAMETERS",
     "LOG_CHANNELS",
+    "POSE_PARAMETERS",
     "STRAIN_VARIABLES",
     "CalibrationCovariance",
     "FaceViews",
@@ -86,6 +90,7 @@ __all__ = [
     "calibration_covariance",
     "camera_from_vector",
     "camera_vector",
+    "cell_fit_covariance",
     "cell_from_vector",
     "from_tables",
     "generators",

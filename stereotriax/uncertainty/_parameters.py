@@ -12,6 +12,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from stereotriax.camera import PinholeCamera
+from stereotriax.refraction import _local_basis
 
 log = logging.getLogger(__name__)
 
@@ -333,6 +334,10 @@ class SystematicInputs:
     dot_diameter : float
         Standard uncertainty of the membrane's dot diameter, mm (the eccentricity
         correction of the first frame, ``Test(dot_diameter=...)``).
+    cells : mapping of str to ParameterCovariance
+        Per face name, its cell's covariance in place of ``cell`` (the cell's pose
+        refined from the first frame, :meth:`with_cell_fits`); faces given the same
+        object share one cell error.
     """
 
     cameras: Mapping[str, CalibrationCovariance] = dataclasses.field(default_factory=dict)
@@ -340,6 +345,7 @@ class SystematicInputs:
     sheet_dot_diameter: float = 0.0
     cell: ParameterCovariance | None = None
     dot_diameter: float = 0.0
+    cells: Mapping[str, ParameterCovariance] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
         for name in ("print_scale", "sheet_dot_diameter", "dot_diameter"):
@@ -354,7 +360,31 @@ class SystematicInputs:
                     f"cell must be a ParameterCovariance; got {type(self.cell).__name__}"
                 )
             _check_names(self.cell.names, CELL_PARAMETERS, "cell")
+        for face, c in dict(self.cells).items():
+            if not isinstance(c, ParameterCovariance):
+                raise TypeError(
+                    f"cells[{face!r}] must be a ParameterCovariance; got {type(c).__name__}"
+                )
+            _check_names(c.names, CELL_PARAMETERS, f"cells[{face!r}]")
         object.__setattr__(self, "cameras", dict(self.cameras))
+        object.__setattr__(self, "cells", dict(self.cells))
+
+    def with_cell_fits(self, fits: Mapping, *, index_uncertainty: float) -> SystematicInputs:
+        """These inputs with each refined cell's covariance from its fit.
+
+        ``fits``: by face name, a :class:`stereotriax.cellfit.CellFit` (None: the face's
+        cell was not refined and keeps ``cell``). Faces sharing one fit share one cell
+        error (:func:`cell_fit_covariance`, with ``cell``'s other parameters).
+        """
+        by_fit, cells = {}, dict(self.cells)
+        for face, fit in fits.items():
+            if fit is not None:
+                if id(fit) not in by_fit:
+                    by_fit[id(fit)] = cell_fit_covariance(
+                        fit, self.cell, index_uncertainty=index_uncertainty
+                    )
+                cells[face] = by_fit[id(fit)]
+        return dataclasses.replace(self, cells=cells)
 
     @classmethod
     def of(cls, value) -> SystematicInputs | None:
@@ -388,10 +418,14 @@ class Generator:
     cameras: dict
     cell: tuple | None = None
     pixels: float = 0.0
+    faces: tuple | None = None  # the faces whose cell it moves; None: every face
 
 
-def generators(camera_names: Sequence[str], inputs: SystematicInputs, *, has_cell: bool):
-    """The generators of the systematic error of one face (:class:`Generator` list)."""
+def generators(camera_names: Sequence[str], inputs: SystematicInputs, *, cell_faces=()):
+    """The generators of the systematic error (:class:`Generator` list).
+
+    ``cell_faces``: the names of the faces that look through a cell.
+    """
     out = []
     for name in camera_names:
         cc = inputs.cameras.get(name)
@@ -413,9 +447,90 @@ def generators(camera_names: Sequence[str], inputs: SystematicInputs, *, has_cel
             }
             if moves:
                 out.append(Generator(label, moves))
-    if inputs.cell is not None and has_cell:
+    cell_faces = tuple(cell_faces)
+    typed = tuple(f for f in cell_faces if f not in inputs.cells)
+    if inputs.cell is not None and typed:
         for k, v in enumerate(inputs.cell.generators()):
-            out.append(Generator(f"cell #{k}", {}, cell=(inputs.cell.names, v)))
+            out.append(Generator(f"cell #{k}", {}, cell=(inputs.cell.names, v), faces=typed))
+    groups: dict = {}
+    for f in cell_faces:
+        if f in inputs.cells:
+            groups.setdefault(id(inputs.cells[f]), []).append(f)
+    for members in groups.values():
+        c = inputs.cells[members[0]]
+        for k, v in enumerate(c.generators()):
+            label = f"cell fitted by {'+'.join(members)} #{k}"
+            out.append(Generator(label, {}, cell=(c.names, v), faces=tuple(members)))
     if inputs.dot_diameter > 0:
         out.append(Generator("membrane dot diameter", {}, pixels=inputs.dot_diameter))
     return out
+
+
+#: The cell's pose parameters that a self-calibration refines, as named here.
+POSE_PARAMETERS = ("axis_x", "axis_z", "tilt_x", "tilt_z")
+
+
+def cell_fit_covariance(fit, stated: ParameterCovariance | None = None, *, index_uncertainty):
+    """The covariance of a refined cell's parameters: its pose's from the fit.
+
+    Parameters
+    ----------
+    fit : stereotriax.cellfit.CellFit
+        The cell's pose refined from the first frame: its ``covariance`` over
+        ``offset_x, offset_z`` (mm, along the nominal axis's local ``x``, ``z`` at the
+        reference height) and ``tilt_x, tilt_z`` (degree), the parameters it
+        ``held``, and its ``confounding`` (how far an index error of
+        ``index_uncertainty`` moves each refined parameter).
+    stated : ParameterCovariance, optional
+        The user's tolerances of the typed cell (:data:`CELL_PARAMETERS`); its pose
+        parameters give way to the fit's, the others (radii, indices) are kept.
+    index_uncertainty : float
+        The index error the fit's ``confounding`` is for
+        (:data:`stereotriax.cellfit.INDEX_UNCERTAINTY` unless given to the fit).
+
+    Returns
+    -------
+    ParameterCovariance
+        Over the stated non-pose parameters and :data:`POSE_PARAMETERS`. The pose's
+        error is the fit's, mapped to the axis point's ``x``, ``z`` (mm) and the
+        direction's ``x``, ``z`` (rad); a stated water index error also moves the
+        refined pose as the fit would have moved it (the fit absorbs part of an index
+        error into the pose, and the two errors are correlated).
+
+    Notes
+    -----
+    With ``p`` the stated non-pose parameters (covariance ``S``), ``C`` the fit's and
+    ``M`` the map from the fit's pose to :data:`POSE_PARAMETERS`, the covariance is
+    ``A diag(S, C) A^T`` with ``A = [[I, 0], [M b e^T, M]]``, ``b`` the fit's
+    ``confounding`` per unit index error (zero for a held parameter) and ``e`` the
+    indicator of ``n_water`` in ``p`` (:doc:`/uncertainty`, "The cell").
+    """
+    if stated is None:
+        stated = ParameterCovariance(names=(), covariance=np.zeros((0, 0)))
+    keep = [i for i, n in enumerate(stated.names) if n not in POSE_PARAMETERS]
+    dropped = [n for n in stated.names if n in POSE_PARAMETERS]
+    if dropped:
+        log.info("the cell's stated %s give way to the fit's standard errors", dropped)
+    names = tuple(stated.names[i] for i in keep) + POSE_PARAMETERS
+    s_cov = stated.covariance[np.ix_(keep, keep)]
+    d0 = np.asarray(fit.nominal.axis_direction, dtype=np.float64)
+    basis = _local_basis(d0 / np.linalg.norm(d0), 1)
+    e1, e2 = basis[0], basis[2]  # the fit's local x and z
+    order = ("offset_x", "offset_z", "tilt_x", "tilt_z")
+    theta = np.array([fit.values[p] for p in order])
+    k = np.radians(1.0) / np.cos(np.radians(theta[2:])) ** 2  # d tan(t) / d degree
+    m = np.zeros((4, 4))
+    m[:2, :2] = [[e1[0], e2[0]], [e1[2], e2[2]]]
+    m[2:, 2:] = [[k[0] * e1[0], k[1] * e2[0]], [k[0] * e1[2], k[1] * e2[2]]]
+    n = len(keep)
+    a = np.zeros((n + 4, n + 4))
+    a[:n, :n] = np.eye(n)
+    a[n:, n:] = m
+    b = np.array([0.0 if p in fit.held else fit.confounding[p] for p in order])
+    if "n_water" in names[:n]:
+        a[n:, names.index("n_water")] = m @ b / float(index_uncertainty)
+    cov0 = np.zeros((n + 4, n + 4))
+    cov0[:n, :n] = s_cov
+    cov0[n:, n:] = np.asarray(fit.covariance, dtype=np.float64)
+    cov = a @ cov0 @ a.T
+    return ParameterCovariance(names=names, covariance=0.5 * (cov + cov.T))

@@ -235,7 +235,11 @@ def _perturbed_face(face: FaceViews, gen: Generator, sign: float):
         cams[name] = camera_from_vector(cam, names, camera_vector(cam, names) + sign * dx)
         touched = True
     cell = face.cell
-    if gen.cell is not None and hasattr(cell, "axis_point"):
+    if (
+        gen.cell is not None
+        and hasattr(cell, "axis_point")
+        and (gen.faces is None or face.name in gen.faces)
+    ):
         cell = cell_from_vector(cell, gen.cell[0], sign * gen.cell[1])
         touched = True
     uv = face.uv
@@ -284,7 +288,7 @@ def points_uncertainty(
     """
     inputs = inputs or SystematicInputs()
     names = [c for f in faces for c in f.cameras]
-    gens = generators(names, inputs, has_cell=any(f.cell is not None for f in faces))
+    gens = generators(names, inputs, cell_faces=[f.name for f in faces if f.cell is not None])
     t_, f_, n_ = points.sizes["time"], points.sizes["face"], points.sizes["target"]
     cov = np.full((t_, f_, n_, 3, 3), np.nan)
     load = np.zeros((len(gens), t_, f_, n_, 3), dtype=np.float32)
