@@ -1,9 +1,14 @@
 """Does every reported uncertainty hold? Normalised errors against the synthetic truth.
 
 The synthetic laboratory at 1/4 of the paper's resolution: the front stereo pair
-photographs the specimen through the water-filled (nominal) cell, with today's
-renderer's optical blur (``CameraNoise(psf_sigma=0.8)``) and its sensor noise and JPEG
-(the ``lab`` engineer's typical laboratory arrives after this one). The measurement is
+photographs the specimen through the water-filled cell. ``--laboratory typical``
+(default) renders the photos of parts 1 and 2 in
+:meth:`~stereotriax.synthetic.Laboratory.typical`: the actual cameras' lens distortion,
+the re-seated cell with its actual radii, wall index and warm water, vignetting, the
+room light, the lamp's highlight band on the wall, the paper's camera noise with
+0.8 px of blur and JPEG 92 (its camera drift, 0.004 px over these 5 minutes, left
+out: a common motion, not the photos' noise); ``--laboratory nominal`` the nominal
+rig with ``CameraNoise(psf_sigma=0.8)``. The measurement is
 :meth:`stereotriax.rig.Test.measure` with ``uncertainty=...`` and
 :meth:`~stereotriax.rig.Measurement.analyse`; the truth only scores.
 
@@ -11,8 +16,9 @@ For a quantity ``q`` with a predicted standard uncertainty ``s``, the normalised
 is ``z = (q_measured - q_true) / s``; an honest ``s`` gives ``sd(z) = 1`` (the bar:
 1 +/- 0.1).
 
-1. **Random part** (``--seeds`` photo-noise seeds, the true cameras, so that nothing
-   systematic enters): 2 photos at rest, then homogeneous compression to 5e-4, 1e-3
+1. **Random part** (``--seeds`` photo-noise seeds; diagnosis only: the measurement is
+   given the actual cameras and the actual cell, with ``fit_cell=False``, so that
+   nothing systematic enters): 2 photos at rest, then homogeneous compression to 5e-4, 1e-3
    and 2e-3 (``eps_r = -eps_a / 2``). Scored: the 3D points' displacements from the
    first photo (each axis), the element strains (``eps_a``, ``eps_theta``, ``eps_r``),
    the regression axial strains (whole height and middle third) and ``E_sec`` (a
@@ -86,24 +92,40 @@ H0, D0 = demo.NOMINAL_SPECIMEN["height"], demo.NOMINAL_SPECIMEN["diameter"]
 NOISE = CameraNoise(psf_sigma=0.8)
 
 
-def scene():
-    """The rig, specimen, deformation and every noise-free rendering (drawn once)."""
+def scene(laboratory: str = "typical"):
+    """The rig, specimen, deformation and every noise-free rendering (drawn once).
+
+    With a laboratory the renderings are of its actual cameras through its actual cell
+    of each frame, lit as it says; ``cameras`` and ``cell`` are those actual ones (what
+    the random part's diagnosis measures with), ``noise`` its camera noise.
+    """
     rig = paper_rig(scale=SCALE, faces=("front",))
     nominal = RefractiveCell(**demo.NOMINAL_CELL)  # refraction enters through the model only
     assert rig.cell == nominal, (rig.cell, nominal)
+    lab = None if laboratory == "nominal" else synthetic.Laboratory.named(laboratory)
     specimen = synthetic.Specimen()
     eps = np.asarray(LEVELS)
     times = 60.0 * np.arange(eps.size)
     deformation = HomogeneousStrain(
         eps_a=TimeSeries(times, eps), eps_r=TimeSeries(times, -0.5 * eps)
     )
+    cameras = {n: c if lab is None else lab.camera(n, c) for n, c in rig.cameras.items()}
+    shown = times[[0, 3, 4, 5]]
+    cells = [nominal if lab is None else lab.test_cell(nominal, t) for t in shown]
     clean = {
-        n: [render(cam, specimen, deformation, t, cell=rig.cell) for t in times[[0, 3, 4, 5]]]
-        for n, cam in rig.cameras.items()
+        n: [
+            _photo(lab, cam, specimen, deformation, t, c)
+            for t, c in zip(shown, cells, strict=True)
+        ]
+        for n, cam in cameras.items()
     }
     series = {n: [c[0], c[0], c[0], *c[1:]] for n, c in clean.items()}  # rest frames shared
     truth = ground_truth(specimen, deformation, times, ["front"])
     return {
+        "lab": lab,
+        "cameras": cameras,
+        "actual_cell": cells[0],
+        "noise": NOISE if lab is None else lab.camera_noise,  # drift: only when rendering
         "rig": rig,
         "specimen": specimen,
         "eps": eps,
@@ -113,6 +135,12 @@ def scene():
         "cell": nominal,
         "deformation": deformation,
     }
+
+
+def _photo(lab, cam, specimen, deformation, t, cell):
+    """A noise-free rendering, lit by the laboratory (if any)."""
+    clean = render(cam, specimen, deformation, t, cell=cell)
+    return clean if lab is None else lab.light(clean, cam, t, cell=cell)
 
 
 def shots(frames, rng, noise=NOISE):
@@ -152,10 +180,10 @@ def z_stats(z) -> str:
 
 def random_part(sc, seeds: int):
     """Normalised errors of points, element strains, regression strains and E_sec."""
-    cams = dict(sc["rig"].cameras)
-    face = Face(name="front", cameras=cams, cell=sc["cell"])
+    face = Face(name="front", cameras=dict(sc["cameras"]), cell=sc["actual_cell"])
     grid = TargetGrid(layout="square")
-    test = Test([face], grid=grid, tracker=HybridTracker(progress=False), uncertainty=True)
+    tracker = HybridTracker(progress=False)
+    test = Test([face], grid=grid, tracker=tracker, uncertainty=True, fit_cell=False)
     eps, times = sc["eps"], sc["times"]
     lu = LogUncertainty({"axial_load": {"resolution": LOAD_RESOLUTION}})
     area = math.pi * D0**2 / 4.0
@@ -165,7 +193,7 @@ def random_part(sc, seeds: int):
     }
     for seed in range(seeds):
         rng = np.random.default_rng(1000 + seed)
-        photos = {n: shots(f, rng) for n, f in sc["series"].items()}
+        photos = {n: shots(f, rng, sc["noise"]) for n, f in sc["series"].items()}
         m = test.measure(
             {n: g for n, (_, g) in photos.items()},
             times=times,
@@ -201,18 +229,20 @@ def random_part(sc, seeds: int):
 
 def stationary(sc, n_frames: int):
     """Predicted over observed per-target scatter of a specimen at rest (3D, per axis)."""
-    rig = sc["rig"]
+    cell = sc["actual_cell"]
     clean = {
-        n: render(cam, sc["specimen"], None, 0.0, cell=rig.cell) for n, cam in rig.cameras.items()
+        n: _photo(sc["lab"], cam, sc["specimen"], None, 0.0, cell)
+        for n, cam in sc["cameras"].items()
     }
     rng = np.random.default_rng(7)
-    photos = {n: shots([c] * n_frames, rng) for n, c in clean.items()}
-    face = Face(name="front", cameras=dict(rig.cameras), cell=sc["cell"])
+    photos = {n: shots([c] * n_frames, rng, sc["noise"]) for n, c in clean.items()}
+    face = Face(name="front", cameras=dict(sc["cameras"]), cell=cell)
     test = Test(
         [face],
         grid=TargetGrid(layout="square"),
         tracker=HybridTracker(progress=False),
         uncertainty=True,
+        fit_cell=False,
     )
     m = test.measure(
         {n: g for n, (_, g) in photos.items()}, first={n: r[0] for n, (r, _) in photos.items()}
@@ -389,14 +419,20 @@ def main(argv=None):
         "--skip", nargs="*", default=(), choices=("random", "stationary", "systematic", "cost")
     )
     ap.add_argument("--demo-folder", default="stereotriax-uncertainty-demo")
+    ap.add_argument(
+        "--laboratory", default="typical", choices=("typical", "ideal", "nominal"),
+        help="the photos of parts 1-2: Laboratory.typical(), .ideal() or the nominal rig "
+        "with CameraNoise(psf_sigma=0.8)",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     if args.quick:
         args.seeds, args.calibration_seeds, args.stationary_frames = 10, 8, 30
     logging.getLogger("stereotriax").setLevel(logging.ERROR)
     clock = time.perf_counter()
-    sc = scene()
+    sc = scene(args.laboratory)
     print("# uncertainty: normalised errors z = (measured - truth) / predicted")
-    print("# bar sd(z) = 1 +/- 0.1; 1/4 scale, front pair, nominal cell, psf_sigma=0.8\n")
+    print(f"# bar sd(z) = 1 +/- 0.1; 1/4 scale, front pair; parts 1-2 in laboratory "
+          f"{args.laboratory!r}, part 3 on the nominal rig\n")  # fmt: skip
     if "random" not in args.skip:
         z = random_part(sc, args.seeds)
         _table(f"## random part ({args.seeds} seeds, true cameras; one loaded frame per seed)", z)

@@ -157,6 +157,12 @@ class CellFit:
         The parameters not refined (confounded with the index beyond
         :data:`CONFOUNDED`): held at the nominal value, their standard error the seating
         tolerance.
+    index_sensitivity : dict
+        By parameter: how far the refined pose moves per unit error of the typed water
+        index, at the refined pose (mm, degree; zero for a held parameter): the
+        correlation of the pose's error with the index's (:mod:`stereotriax.uncertainty`).
+        ``confounding`` is taken at the nominal pose, to choose what to hold; from a
+        pose half a millimetre off, the move differs by a factor of about three.
     """
 
     nominal: RefractiveCell
@@ -174,6 +180,7 @@ class CellFit:
     iterations: int
     confounding: dict
     held: tuple
+    index_sensitivity: dict = dataclasses.field(default_factory=dict)
 
     @property
     def observable(self) -> dict:
@@ -441,13 +448,19 @@ def fit_cell(
         state["at"] = np.full(4, np.inf)
         _gauss_newton(views, pose, state, prior, free, limits)
     theta = state["theta"]
+    extra = (("n_water", 1e-4),)  # the index's column at the solution: its pose move
+    J, dpts = _jacobian(views, pose, theta, state["keep"], state["pts"], extra=extra)
     if np.any(np.abs(theta - state["at"]) > _RELINEARISE):  # the covariance's Jacobian
-        state["J"], state["dpts"] = _jacobian(views, pose, theta, state["keep"], state["pts"])
+        state["J"], state["dpts"] = J[:, :4], [d[..., :4] for d in dpts]
+    move = np.zeros(4)
+    move[free] = -np.linalg.lstsq(J[:, :4][:, free], J[:, 4], rcond=None)[0]
     r = _flat(state["res"])
     linear = (r, state["J"], state["dpts"])
     dof = _dof(views, state["keep"])
-    return _result(pose, (theta, free, bias), linear, prior, dof, s_nominal, n_rejected,
-                   state["iterations"], state["keep"])  # fmt: skip
+    fit = _result(pose, (theta, free, bias), linear, prior, dof, s_nominal, n_rejected,
+                  state["iterations"], state["keep"])  # fmt: skip
+    sensitivity = dict(zip(PARAMETERS, move.tolist(), strict=True))
+    return dataclasses.replace(fit, index_sensitivity=sensitivity)
 
 
 def _gauss_newton(views, pose, state, prior, free, limits) -> None:

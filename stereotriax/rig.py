@@ -784,7 +784,7 @@ class Test:
         from stereotriax import uncertainty as unc
 
         points, strains, axial = results
-        inputs = self.uncertainty.with_cell_fits(fits, index_uncertainty=cellfit.INDEX_UNCERTAINTY)
+        inputs = self.uncertainty.with_cell_fits(fits)
         views_of = []
         for face in faces:
             labels, uv = views[face.name]

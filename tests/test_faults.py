@@ -87,6 +87,7 @@ column_colour = "green"
 
 [test]
 chunk = 2
+uncertainty = false  # as the Test objects of these tests measure
 
 [[faces]]
 name = "front"

@@ -23,6 +23,7 @@ from stereotriax.sheet import CalibrationSheet
 from stereotriax.strain import StrainMesh, regression_axial_strain
 from stereotriax.triangulate import triangulate
 from stereotriax.uncertainty._strains import _regression, strain_jacobian
+from stereotriax.vocabulary import STATUS
 
 # --- image: the IC-GN covariance against Monte Carlo ------------------------------------
 
@@ -406,7 +407,11 @@ def test_measure_uncertainty_off_is_bit_identical_and_on_is_linked(small_lab):
     sys_abs = float(p["z_systematic_error"].isel(time=2).median())
     sys_disp = float(p["dz_systematic_error"].isel(time=2).median())
     assert sys_abs > 0.005 and sys_disp < 0.01 * sys_abs
-    assert "cell" in p.attrs["uncertainty_covers"]
+    # the cell refined from the first frame (fit_cell): its pose's standard errors and
+    # the stated radius and index, one cell error
+    kinds = p.attrs["uncertainty_covers"].split("systematic: ")[1].split(", ")
+    assert "cell fitted by front" in kinds and "cell" not in kinds  # not the typed one
+    assert on.cell["cell_fit_status"].sel(face="front") == STATUS["cell_fit"].fitted
     s = on.strains
     assert (s["eps_a_random_error"].isel(time=2) > 0).all()
     assert on.axial["eps_a_random_error"].sel(domain="whole").isel(time=2).item() > 0
@@ -444,3 +449,84 @@ def test_configuration_tables_build_the_inputs_and_refuse_unknown_keys():
             uncertainty_table().read(bad)
     with pytest.raises(ConfigurationError, match="covariance"):
         _uncertainty({}, True, {"cameras.json": {"front_left": {"names": ["fx"]}}})
+
+
+# --- the cell's covariance from its self-calibration (cellfit) -------------------------
+
+
+@pytest.fixture(scope="module")
+def seated():
+    """Exact pixels of the 1/4-scale front pair through a cell re-seated 0.4 mm, 0.1 deg."""
+    synthetic = pytest.importorskip("stereotriax.synthetic")
+    import importlib
+
+    rig = importlib.import_module("stereotriax.synthetic.rig").paper_rig(
+        scale=0.25, faces=("front",)
+    )
+    cams = list(rig.cameras.values())
+    t = synthetic.Specimen().targets()
+    X = np.stack([t[c].values for c in "xyz"], -1)
+    c = np.mean([k.center for k in cams], 0)
+    ang = np.angle(np.exp(1j * (np.arctan2(X[:, 0], X[:, 2]) - np.arctan2(c[0], c[2]))))
+    X = X[np.abs(ang) < np.radians(40.0)][::3]
+    d = np.array([np.tan(np.radians(0.1)), 1.0, 0.0])
+    actual = dataclasses.replace(rig.cell, axis_point=(0.4, 0.0, 0.0), axis_direction=tuple(d))
+    return rig.cell, actual, cams, X
+
+
+def _pixels(cell, cams, X):
+    uv = np.stack([cell.project(k, X)[0] for k in cams])
+    assert np.isfinite(uv).all()
+    return uv
+
+
+def test_cell_fit_covariance_is_the_fits_pose_in_the_cells_parameters(seated):
+    """Each of the fit's four pose directions, mapped to the cell's parameters, moves the
+    triangulated points as cellfit's own parametrisation of the same move does."""
+    from stereotriax import cellfit
+
+    nominal, actual, cams, X = seated
+    uv = _pixels(actual, cams, X)
+    fit = cellfit.fit_cell([(cams, uv)], nominal)
+    theta = np.array([fit.values[p] for p in cellfit.PARAMETERS])
+    pose = cellfit._Pose(nominal, np.array([0.0, fit.reference_height, 0.0]))
+    x0 = triangulate(cams, uv, fit.cell).points
+    for j, step in enumerate((0.2, 0.2, 0.05, 0.05)):  # mm, mm, degree, degree
+        d = np.zeros(4)
+        d[j] = step
+        one = dataclasses.replace(fit, covariance=np.outer(d, d), held=())
+        cov = unc.cell_fit_covariance(one)
+        assert cov.names == unc.POSE_PARAMETERS
+        g = cov.generators()[0]
+        want = triangulate(cams, uv, pose.cell(theta + d)).points - x0
+        got = [triangulate(cams, uv, unc.cell_from_vector(fit.cell, cov.names, s * g)).points
+               - x0 for s in (1.0, -1.0)]  # fmt: skip
+        err = min(np.abs(v - want).max() for v in got)
+        # the maps agree to first order: the rest is the tilt's second order (tan, norm)
+        assert err < 0.01 * np.abs(want).max(), (cellfit.PARAMETERS[j], err)
+
+
+def test_cell_fit_covariance_carries_the_index_error_the_fit_absorbs(seated):
+    """A typed water index off by delta moves the refined pose; the covariance's cross
+    term predicts that move (the regression of the pose on the index), against two fits."""
+    from stereotriax import cellfit
+
+    nominal, actual, cams, X = seated
+    uv = _pixels(actual, cams, X)
+    delta = 0.002
+    exact = cellfit.fit_cell([(cams, uv)], nominal)
+    typed = dataclasses.replace(nominal, n_water=nominal.n_water + delta)
+    off = cellfit.fit_cell([(cams, uv)], typed)
+    stated = unc.ParameterCovariance.from_standard_errors({"outer_radius": 0.1, "n_water": delta})
+    cov = unc.cell_fit_covariance(off, stated)
+    assert cov.names == ("outer_radius", "n_water", *unc.POSE_PARAMETERS)
+    c = cov.covariance
+    assert c[0, 0] == pytest.approx(0.01) and c[0, 1] == 0.0  # the radius as stated
+    predicted = c[2:, 1] / c[1, 1] * delta  # E[pose | index error delta]
+    p_off, p_ex = np.asarray(off.cell.axis_point), np.asarray(exact.cell.axis_point)
+    d_off, d_ex = np.asarray(off.cell.axis_direction), np.asarray(exact.cell.axis_direction)
+    moved = np.r_[(p_off - p_ex)[[0, 2]], (d_off / d_off[1] - d_ex / d_ex[1])[[0, 2]]]
+    assert np.abs(moved).max() > 1e-3  # the fit did absorb part of the index error
+    # linear in delta: the fit's move per unit index at its solution (at the nominal
+    # pose, half a millimetre off, cellfit's confounding said 3x this move)
+    assert_allclose(predicted, moved, atol=0.05 * np.abs(moved).max())

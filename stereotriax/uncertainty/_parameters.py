@@ -369,7 +369,7 @@ class SystematicInputs:
         object.__setattr__(self, "cameras", dict(self.cameras))
         object.__setattr__(self, "cells", dict(self.cells))
 
-    def with_cell_fits(self, fits: Mapping, *, index_uncertainty: float) -> SystematicInputs:
+    def with_cell_fits(self, fits: Mapping) -> SystematicInputs:
         """These inputs with each refined cell's covariance from its fit.
 
         ``fits``: by face name, a :class:`stereotriax.cellfit.CellFit` (None: the face's
@@ -380,9 +380,7 @@ class SystematicInputs:
         for face, fit in fits.items():
             if fit is not None:
                 if id(fit) not in by_fit:
-                    by_fit[id(fit)] = cell_fit_covariance(
-                        fit, self.cell, index_uncertainty=index_uncertainty
-                    )
+                    by_fit[id(fit)] = cell_fit_covariance(fit, self.cell)
                 cells[face] = by_fit[id(fit)]
         return dataclasses.replace(self, cells=cells)
 
@@ -470,7 +468,7 @@ def generators(camera_names: Sequence[str], inputs: SystematicInputs, *, cell_fa
 POSE_PARAMETERS = ("axis_x", "axis_z", "tilt_x", "tilt_z")
 
 
-def cell_fit_covariance(fit, stated: ParameterCovariance | None = None, *, index_uncertainty):
+def cell_fit_covariance(fit, stated: ParameterCovariance | None = None):
     """The covariance of a refined cell's parameters: its pose's from the fit.
 
     Parameters
@@ -478,15 +476,12 @@ def cell_fit_covariance(fit, stated: ParameterCovariance | None = None, *, index
     fit : stereotriax.cellfit.CellFit
         The cell's pose refined from the first frame: its ``covariance`` over
         ``offset_x, offset_z`` (mm, along the nominal axis's local ``x``, ``z`` at the
-        reference height) and ``tilt_x, tilt_z`` (degree), the parameters it
-        ``held``, and its ``confounding`` (how far an index error of
-        ``index_uncertainty`` moves each refined parameter).
+        reference height) and ``tilt_x, tilt_z`` (degree), and its
+        ``index_sensitivity`` (each refined parameter's move per unit error of the
+        typed water index, at the refined pose).
     stated : ParameterCovariance, optional
         The user's tolerances of the typed cell (:data:`CELL_PARAMETERS`); its pose
         parameters give way to the fit's, the others (radii, indices) are kept.
-    index_uncertainty : float
-        The index error the fit's ``confounding`` is for
-        (:data:`stereotriax.cellfit.INDEX_UNCERTAINTY` unless given to the fit).
 
     Returns
     -------
@@ -502,7 +497,7 @@ def cell_fit_covariance(fit, stated: ParameterCovariance | None = None, *, index
     With ``p`` the stated non-pose parameters (covariance ``S``), ``C`` the fit's and
     ``M`` the map from the fit's pose to :data:`POSE_PARAMETERS`, the covariance is
     ``A diag(S, C) A^T`` with ``A = [[I, 0], [M b e^T, M]]``, ``b`` the fit's
-    ``confounding`` per unit index error (zero for a held parameter) and ``e`` the
+    ``index_sensitivity`` (zero for a held parameter) and ``e`` the
     indicator of ``n_water`` in ``p`` (:doc:`/uncertainty`, "The cell").
     """
     if stated is None:
@@ -526,9 +521,9 @@ def cell_fit_covariance(fit, stated: ParameterCovariance | None = None, *, index
     a = np.zeros((n + 4, n + 4))
     a[:n, :n] = np.eye(n)
     a[n:, n:] = m
-    b = np.array([0.0 if p in fit.held else fit.confounding[p] for p in order])
+    b = np.array([0.0 if p in fit.held else fit.index_sensitivity[p] for p in order])
     if "n_water" in names[:n]:
-        a[n:, names.index("n_water")] = m @ b / float(index_uncertainty)
+        a[n:, names.index("n_water")] = m @ b
     cov0 = np.zeros((n + 4, n + 4))
     cov0[:n, :n] = s_cov
     cov0[n:, n:] = np.asarray(fit.covariance, dtype=np.float64)
