@@ -209,9 +209,9 @@ def _strain_maps(m, frames, radius, plt):
                 squeeze=False,
             )  # fmt: skip
             for j, var in enumerate(names):
-                ax = plot.strain_map(
-                    one, f"{var}_random_error", time=t, ax=axes[0, j], radius=radius
-                )
+                err = f"{var}_random_error"  # the bar's label short: the title says the rest
+                short = one.assign({err: one[err].assign_attrs(long_name=f"sd of {var}")})
+                ax = plot.strain_map(short, err, time=t, ax=axes[0, j], radius=radius)
                 ax.set_title(f"{face}: random sd of {var}, frame {t % one.sizes['time']}")
             yield f"strain_uncertainty_{face}", fig
 

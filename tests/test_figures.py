@@ -197,6 +197,24 @@ def test_run_report_figures(measurement):
         assert not problems, (name, problems)
 
 
+def test_uncertainty_map_beside_the_strain_map(measurement):
+    """A run with its uncertainty: the map of each component's random error, clean."""
+    import dataclasses
+
+    from stereotriax.report import report_figures
+
+    s = measurement.strains
+    sd = {f"{v}_random_error": (s[v].dims, 1e-5 + 0.1 * np.abs(s[v].values - s[v].mean().values))
+          for v in ("eps_a", "eps_r", "eps_theta")}  # fmt: skip
+    m = dataclasses.replace(measurement, strains=s.assign(sd))
+    for v in ("eps_a", "eps_r", "eps_theta"):  # the attributes the vocabulary gives them
+        long_name = f"random standard uncertainty of {s[v].attrs['long_name']}"
+        m.strains[f"{v}_random_error"].attrs.update(units="1", long_name=long_name)
+    fig = report_figures(m, radius=37.5)["strain_uncertainty_front"]
+    problems = plot.figure_problems(fig)
+    assert not problems, problems
+
+
 def test_calibration_residual_figure(rng):
     from stereotriax.calibrate import SheetCalibration, residual_figure
     from stereotriax.camera import PinholeCamera
