@@ -250,6 +250,12 @@ class Measurement:
         guard's median ratio of miss distance to expected in the first frame through
         the nominal cell (``miss_ratio_nominal``) and through the cell used
         (``miss_ratio``).
+    propagation
+        With ``Test(uncertainty=...)``: the systematic part in memory
+        (:class:`~stereotriax.uncertainty.Propagation`), for :meth:`analyse`; not
+        written to the results file. Every Dataset above then carries
+        ``<name>_random_error`` and ``<name>_systematic_error`` beside its quantities
+        (:doc:`/uncertainty`).
     """
 
     points: xr.Dataset
@@ -262,6 +268,7 @@ class Measurement:
     stiffness: xr.Dataset | None = None
     degradation: xr.Dataset | None = None
     cell: xr.Dataset | None = None
+    propagation: object | None = field(default=None, repr=False, compare=False)
 
     _GROUPS = (
         "strains",
@@ -285,6 +292,7 @@ class Measurement:
         bins_per_decade: int = 10,
         max_gap: float | None = None,
         reference_frames: int = 1,
+        log_uncertainty=None,
     ) -> Measurement:
         """Go on to the stiffness: face averages, global strains, E_sec, Poisson's ratio.
 
@@ -322,6 +330,10 @@ class Measurement:
             random error, not the image path's small-strain bias. Default 1: the
             frame ``reference`` alone. ``average`` and ``axial`` stay counted from
             the first photo.
+        log_uncertainty
+            :class:`~stereotriax.uncertainty.LogUncertainty`: the stated resolution
+            and calibration class of the log's channels, for the errors of the global
+            strains, ``q`` and the stiffness (when the points carry errors).
 
         Returns
         -------
@@ -332,13 +344,18 @@ class Measurement:
         """
         from dataclasses import replace
 
-        return replace(
-            self,
-            **analyse(
-                self, test_log, height, diameter, mid_height, reference, bins_per_decade,
-                max_gap, reference_frames,
-            ),
+        parts = analyse(
+            self, test_log, height, diameter, mid_height, reference, bins_per_decade,
+            max_gap, reference_frames,
         )  # fmt: skip
+        if "x_random_error" in self.points:
+            from stereotriax.uncertainty import analysis_uncertainty
+
+            parts = analysis_uncertainty(
+                parts, self.points, self.propagation, reference=int(reference),
+                frames=int(reference_frames), log_uncertainty=log_uncertainty,
+            )  # fmt: skip
+        return replace(self, **parts)
 
     def to_netcdf(self, path) -> Path:
         """Write everything to one netCDF file (groups), atomically."""

@@ -202,6 +202,9 @@ def test_table() -> Table:
              doc="The stereo guard's limit: a face whose first-frame rays miss by more than "
              "this many times the expected miss distance (after the cell's refinement) "
              "stops the run."),
+        Key(name="uncertainty", kind="boolean", default=True,
+            doc="Give every point, strain and modulus its standard uncertainty, random and "
+            "systematic (docs: Uncertainty); false: results bit for bit as without it."),
     )  # fmt: skip
     doc = "How the photos are measured (`rig.Test`)."
     return Table(name="[test]", keys=keys, cls=Test, doc=doc)
@@ -267,6 +270,56 @@ LOG = Table(
              doc="The wall's Poisson's ratio for expand_cell; default acrylic's."),
     ),
 )  # fmt: skip
+
+
+@functools.cache
+def uncertainty_table() -> Table:
+    """``[uncertainty]``: the systematic part's stated tolerances and the log's channels."""
+    from stereotriax.uncertainty import CELL_PARAMETERS, LOG_CHANNELS
+
+    sd = {"low": 0.0, "default": 0.0}
+    units = {"outer_radius": "mm", "inner_radius": "mm", "axis_x": "mm", "axis_z": "mm"}
+    units.update(tilt_x="rad", tilt_z="rad")
+    cell = Table(
+        name="[uncertainty.cell]",
+        doc="Standard uncertainties of the typed cell's parameters. With [test] fit_cell "
+        "the parameters the first frame refines take the fit's standard errors instead.",
+        keys=tuple(
+            _num(k, low=0.0, unit=units.get(k, ""), doc=f"Of {k}.") for k in CELL_PARAMETERS
+        ),
+    )
+    channel = Table(
+        name="[uncertainty.log.<channel>]",
+        doc="One log channel, in the library's unit of that channel (kN, kPa, mm, mm3).",
+        keys=(
+            _num("resolution", low=0.0,
+                 doc="The reading's step: a random standard uncertainty resolution/sqrt(12)."),
+            _num("accuracy", low=0.0,
+                 doc="The calibration class as a relative limit (0.005: class 0.5): a "
+                 "systematic relative standard uncertainty accuracy/sqrt(3)."),
+        ),
+    )  # fmt: skip
+    log_table = Table(
+        name="[uncertainty.log]",
+        doc="The loading frame's channels; a channel not named contributes nothing.",
+        keys=tuple(
+            _table(k, channel, doc="See [uncertainty.log.<channel>].") for k in LOG_CHANNELS
+        ),
+    )
+    keys = (
+        _num("print_scale", doc="Relative standard uncertainty of the sheet's print scale.", **sd),
+        _num("sheet_dot_diameter", unit="mm",
+             doc="Standard uncertainty of the sheet's printed dot diameter.", **sd),
+        _num("dot_diameter", unit="mm",
+             doc="Standard uncertainty of the membrane's dot diameter ([specimen]).", **sd),
+        _table("cell", cell, doc="See [uncertainty.cell]."),
+        _table("log", log_table, doc="See [uncertainty.log]."),
+    )  # fmt: skip
+    doc = (
+        "What the systematic part takes beyond the cameras' covariance in the cameras "
+        "file (docs: Uncertainty); read only with [test] uncertainty = true."
+    )
+    return Table(name="[uncertainty]", keys=keys, doc=doc)
 
 
 @functools.cache
@@ -369,6 +422,7 @@ def run_file() -> Table:
         _table("specimen", SPECIMEN, doc="See [specimen]."),
         _table("log", LOG, doc="See [log]."),
         _table("photo_times", photo_times_table(), doc="See [photo_times]."),
+        _table("uncertainty", uncertainty_table(), doc="See [uncertainty]."),
         _tables("faces", face_table(), default=REQUIRED, doc="See [[faces]]."),
     )
     return Table(name="the run configuration", keys=keys, root=True)
@@ -496,12 +550,12 @@ def reference() -> str:
         "(`stereotriax/_schema.py`), so it cannot drift from them; `examples/` holds "
         "commented files and {doc}`measuring` the workflow.\n\n"
     )
-    parts = [head, "## `stereotriax run test.toml`\n\n"]
-    parts += [t.markdown() + "\n" for t in run_file().subtables()[1:]]
-    parts.append("## `stereotriax calibrate calibrate.toml`\n\n")
-    seen = set()
-    for t in calibration_file().subtables()[1:]:
-        if t.name not in seen:
-            seen.add(t.name)
-            parts.append(t.markdown() + "\n")
+    parts, seen = [head], set()
+    files = (("run test.toml", run_file()), ("calibrate calibrate.toml", calibration_file()))
+    for title, file in files:
+        parts.append(f"## `stereotriax {title}`\n\n")
+        for t in file.subtables()[1:]:  # a table several keys share: once
+            if t.name not in seen:
+                seen.add(t.name)
+                parts.append(t.markdown() + "\n")
     return "".join(parts).rstrip() + "\n"

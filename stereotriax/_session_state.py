@@ -29,8 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from stereotriax import io, subpixel
+from stereotriax import _tracking_errors, io, subpixel
 from stereotriax.errors import CheckpointError
+from stereotriax.subpixel import _covariance
 from stereotriax.tracking import HybridTracker, TrackingSession, _Run
 
 __all__ = [
@@ -102,6 +103,13 @@ _RUN_SCALARS = {
 }
 # fields rebuilt from the run's own settings rather than stored
 _RUN_REBUILT = ("cfg", "shape", "n", "first")
+# the random errors' state (HybridTracker(covariance=True): "covariance=True" in the
+# tracker's repr), stored as "errors.<field>": the covariance of each template's
+# position, and the photos' noise model once estimated ([variance_factor, *correlation];
+# listed in "absent" before). Its templates' part is rebuilt from the reference subsets,
+# its last frame's covariance is not state.
+_ERRORS = {"errors.tmpl_cov": ("f8", ("n", 2, 2))}
+_ERRORS_OPTIONAL = {"errors.noise": ("f8", (len(_covariance.LAGS) + 1,))}
 # the session's own arrays: frame 0's result and the target coordinates
 _FIRST = {
     "first.u": ("f8", ("n",)),
@@ -119,6 +127,9 @@ def _declared(meta: dict) -> dict:
     out.update({k: v for k, v in _RUN_OPTIONAL.items() if k not in meta["absent"]})
     if "ref" not in meta["absent"]:
         out.update({f"ref.{k}": v for k, v in _REF.items()})
+    if _has_errors(meta["tracker"]):
+        out.update(_ERRORS)
+        out.update({k: v for k, v in _ERRORS_OPTIONAL.items() if k not in meta["absent"]})
     out.update(_FIRST)
     for name in meta["coords"]:
         out[f"coord.{name}"] = (None, ("n",))  # dtype: a number (checked apart)
@@ -137,6 +148,7 @@ def session_arrays(session: TrackingSession) -> tuple[dict, dict]:
     run = session._run
     fields = dict(vars(run))
     known = set(_RUN_ARRAYS) | set(_RUN_OPTIONAL) | set(_RUN_SCALARS) | set(_RUN_REBUILT)
+    known.add("errors")
     extra = sorted(set(fields) - known - {"ref"})
     if extra:
         raise TypeError(
@@ -159,6 +171,15 @@ def session_arrays(session: TrackingSession) -> tuple[dict, dict]:
         arrays.update({f"ref.{k}": np.asarray(a) for k, a in zip(_REF, run.ref, strict=True)})
     for k, a in zip(("u", "v", "zncc", "status"), session._first, strict=True):
         arrays[f"first.{k}"] = np.asarray(a)
+    if (run.errors is not None) != _has_errors(repr(session.tracker)):
+        raise TypeError("the tracking state's errors do not match its tracker's covariance")
+    if run.errors is not None:
+        arrays["errors.tmpl_cov"] = np.asarray(run.errors.tmpl_cov, dtype=np.float64)
+        if run.errors.noise is None:
+            absent.append("errors.noise")
+        else:
+            noise = run.errors.noise
+            arrays["errors.noise"] = np.r_[noise.variance_factor, noise.correlation]
     coords = {}
     for name, value in session.coords.items():
         coords[name] = name
@@ -262,6 +283,14 @@ def _build_session(arrays: dict, meta: dict, tracker: HybridTracker) -> Tracking
         state["ref"] = subpixel.IcgnReference(*(arrays[f"ref.{k}"] for k in _REF))
     state.update(meta["scalars"])
     state.update(cfg=tracker, shape=tuple(meta["shape"]), n=meta["n"], first=None)
+    state["errors"] = None
+    if _has_errors(meta["tracker"]):
+        noise = arrays.get("errors.noise")
+        if noise is not None:
+            noise = subpixel.NoiseModel(correlation=noise[1:], variance_factor=float(noise[0]))
+        state["errors"] = _tracking_errors.ErrorState(
+            unit=None, noise=noise, tmpl_cov=arrays["errors.tmpl_cov"], last=None
+        )
     vars(run).update(state)
     session = TrackingSession.__new__(TrackingSession)
     coords = {}
@@ -280,6 +309,11 @@ def _build_session(arrays: dict, meta: dict, tracker: HybridTracker) -> Tracking
     if meta["label"] is not None:
         session.label = meta["label"]
     return session
+
+
+def _has_errors(tracker_repr: str) -> bool:
+    """The tracker gives each position its covariance (its random errors' state)."""
+    return "covariance=True" in tracker_repr
 
 
 def _settings(tracker_repr: str) -> str:
@@ -319,7 +353,7 @@ def _check_meta(meta, where: str) -> dict:
     radius = meta["scalars"].get("radius") if isinstance(meta["scalars"], dict) else None
     if not isinstance(radius, int) or isinstance(radius, bool) or not 0 < radius < min(shape):
         raise CheckpointError(f"{where}: the subset radius {radius!r} does not fit the frames")
-    optional = {*_RUN_OPTIONAL, "ref"}
+    optional = {*_RUN_OPTIONAL, "ref", *_ERRORS_OPTIONAL}
     if not all(isinstance(a, str) and a in optional for a in meta["absent"]):
         raise CheckpointError(f"{where}: 'absent' names arrays that are not optional")
     if sorted(meta["coords"]) != meta["coords"] or not set(meta["coords"]) <= set(_COORDS):

@@ -27,6 +27,12 @@ Example (paths are relative to the configuration file)::
     reference_frames = 1         # photos at rest averaged for the stiffness's zero
     fit_cell = true              # refine the cell's axis from the first frame (cellfit)
     face_miss_ratio = 3.0        # stop a face whose rays miss by more x the expected miss
+    uncertainty = true           # every point, strain and modulus with its uncertainty
+
+    [uncertainty]                # optional: stated tolerances (docs: Uncertainty)
+    print_scale = 0.001          # the sheet's print scale; also sheet_dot_diameter, dot_diameter
+    cell = { outer_radius = 0.1, n_water = 0.002 }          # the cell's parameters
+    log = { axial_load = { resolution = 0.001, accuracy = 0.005 } }   # kN; class 0.5
 
     [specimen]                   # optional; needed for global strains and the stiffness
     height = 150.0               # H0, mm (initial height)
@@ -166,6 +172,7 @@ class RunConfig:
     report_frames: tuple | None = None
     reference_frames: int = 1  # photos at rest averaged for the stage start
     tolerance: float | None = None  # s: [photo_times] tolerance for matching cameras
+    log_uncertainty: object | None = None  # stereotriax.uncertainty.LogUncertainty
 
 
 def _log_table(table: dict | None, root: Path) -> dict | None:
@@ -335,8 +342,18 @@ def _photo_times(table: dict | None, root: Path):
     return build(io.PhotoTimes, opts, "[photo_times]"), tolerance
 
 
-def _face(f: dict, where: str, root: Path, series: dict, times):
-    """One checked ``[[faces]]`` table as a Face; its photo series go into ``series``."""
+def _uncertainty(cfg: dict, on: bool, covariances: dict):
+    """``[test] uncertainty`` and ``[uncertainty]`` (``uncertainty.from_tables``)."""
+    from stereotriax.uncertainty import from_tables
+
+    return from_tables(cfg.get("uncertainty", {}), on, covariances)
+
+
+def _face(f: dict, where: str, root: Path, series: dict, times, covariances: dict):
+    """One checked ``[[faces]]`` table as a Face; its photo series go into ``series``.
+
+    The cameras' parameter covariances in its cameras file go into ``covariances``.
+    """
     from stereotriax.refraction import RefractiveCell
     from stereotriax.rig import Face
 
@@ -345,6 +362,9 @@ def _face(f: dict, where: str, root: Path, series: dict, times):
     info = io.load_calibration_info(calib)
     cell = build(RefractiveCell, f["cell"], f"{where}.cell") if "cell" in f else None
     chosen, rms = {}, {}
+    covariances[calib] = {
+        k: v["covariance"] for k, v in info.items() if isinstance(v, dict) and "covariance" in v
+    }
     for j, c in enumerate(f["cameras"]):
         cw = f"{where}.cameras[{j}]"
         cname = c["name"]
@@ -414,10 +434,12 @@ def _load_config(path: Path) -> RunConfig:
     times, tolerance = _photo_times(cfg.get("photo_times"), root)
     if not cfg["faces"]:
         raise ConfigurationError("the configuration needs at least one [[faces]] entry")
-    faces, series = [], {}
+    faces, series, covariances = [], {}, {}
     for i, f in enumerate(cfg["faces"]):
-        faces.append(_face(f, f"faces[{i}]", root, series, times))
+        faces.append(_face(f, f"faces[{i}]", root, series, times, covariances))
+    inputs, log_unc = _uncertainty(cfg, test_opts.pop("uncertainty", True), covariances)
     kw = {"grid": grid, "tracker": tracker, "dot_diameter": specimen.get("dot_diameter")}
+    kw["uncertainty"] = False if inputs is None else inputs
     test = build(functools.partial(Test, faces), {**kw, **test_opts}, "[test]")
     return RunConfig(
         test=test,
@@ -431,6 +453,7 @@ def _load_config(path: Path) -> RunConfig:
         report_frames=frames,
         reference_frames=reference_frames,
         tolerance=tolerance,
+        log_uncertainty=log_unc,
     )
 
 
@@ -579,6 +602,7 @@ def run_config(
         diameter=spec.get("diameter"),
         mid_height=spec.get("mid_height"),
         reference_frames=rc.reference_frames,
+        log_uncertainty=rc.log_uncertainty,
     )
     if "dot_diameter" in spec:
         m.points.attrs["dot_diameter_mm"] = spec["dot_diameter"]

@@ -5,11 +5,14 @@ skipped, with a log message):
 
 * ``strain_map_<face>.png``: axial, radial and circumferential strain on the unrolled
   surface of each face, at chosen frames (:func:`stereotriax.plot.strain_map`);
+* ``strain_uncertainty_<face>.png``: beside it, the random standard uncertainty of
+  each element's strains at the last of those frames (a run with the uncertainty);
 * ``axial_strain.png``: local axial strain (regression over ``H`` and over the middle
   third of ``H0``, face-averaged) and the external (ram) strain against time;
 * ``q_strain.png``: deviator stress against the local and the external axial strain;
 * ``stiffness.png``: secant Young's modulus against log axial strain, per frame and
-  on the degradation curve's bins;
+  on the degradation curve's bins (error bars: their standard uncertainty, random and
+  systematic in quadrature, when the run has it);
 * ``precision.png``: the scatter of the stationary frames (1 sd per frame, mm);
 * ``cell.txt``: the cell's pose each face looked through, as refined from the first
   frame, with its standard errors (:mod:`stereotriax.cellfit`), and the stereo guard's
@@ -107,7 +110,8 @@ def report_figures(m, *, frames: Sequence[int] | None = None, radius: float | No
     Returns
     -------
     dict of str to matplotlib.figure.Figure
-        ``strain_map_<face>``, ``axial_strain``, ``q_strain``, ``stiffness`` and
+        ``strain_map_<face>``, ``strain_uncertainty_<face>`` (a run with its
+        uncertainty), ``axial_strain``, ``q_strain``, ``stiffness`` and
         ``precision``, those the measurement has the data for; detached figures (no
         pyplot state, the user's backend left alone).
     """
@@ -120,7 +124,7 @@ def report_figures(m, *, frames: Sequence[int] | None = None, radius: float | No
     bad = [f for f in frames if not -n <= int(f) < n]
     if bad:
         raise ValueError(f"frames {bad} are outside the series of {n} frames")
-    figures = {f"strain_map_{face}": fig for face, fig in _strain_maps(m, frames, radius, plt)}
+    figures = dict(_strain_maps(m, frames, radius, plt))
     for draw in (_axial_strain, _q_strain, _stiffness, _precision):
         fig = draw(m, plt)
         if fig is not None:
@@ -166,7 +170,7 @@ def cell_text(cell) -> str:
 
 
 def _strain_maps(m, frames, radius, plt):
-    """``(face, figure)`` of each face's strain maps.
+    """``(name, figure)`` of each face's strain maps, and their uncertainty beside them.
 
     A row per component on one colour scale (the 1st to 99th percentile of the frames
     shown) with one bar, so the frames compare at a glance.
@@ -197,7 +201,19 @@ def _strain_maps(m, frames, radius, plt):
                     colorbar=bar,
                 )  # fmt: skip
                 ax.set_title(f"{face}: {var} at frame {int(t) % one.sizes['time']}")
-        yield str(face), fig
+        yield f"strain_map_{face}", fig
+        if all(f"{v}_random_error" in one for v in names):  # the uncertainty beside it
+            t = int(frames[-1])  # the last map's frame: one row, the figure's cost a third
+            fig, axes = plt.subplots(
+                1, len(names), figsize=(4.2 * len(names), 3.6), layout="constrained",
+                squeeze=False,
+            )  # fmt: skip
+            for j, var in enumerate(names):
+                err = f"{var}_random_error"  # the bar's label short: the title says the rest
+                short = one.assign({err: one[err].assign_attrs(long_name=f"sd of {var}")})
+                ax = plot.strain_map(short, err, time=t, ax=axes[0, j], radius=radius)
+                ax.set_title(f"{face}: random sd of {var}, frame {t % one.sizes['time']}")
+            yield f"strain_uncertainty_{face}", fig
 
 
 def _axial_strain(m, plt):
@@ -251,6 +267,10 @@ def _stiffness(m, plt):
             if m.degradation is not None and src in m.degradation["source"].values:
                 d = m.degradation.sel(source=src)
                 ax.semilogx(100 * d["eps_a"], d["E_sec"], "o-", ms=4, color=colour, label=str(src))
+                if "E_sec_random_error" in d:  # the bins' standard uncertainty, both parts
+                    err = np.hypot(d["E_sec_random_error"], d["E_sec_systematic_error"])
+                    ax.errorbar(100 * d["eps_a"], d["E_sec"], yerr=err, fmt="none",
+                                ecolor=colour, capsize=2)  # fmt: skip
         ax.set_xlabel("axial strain (%)")
         ax.set_ylabel("secant Young's modulus E_sec (MPa)")
         ax.legend(title="bins (lines) and frames (dots)")

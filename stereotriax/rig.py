@@ -291,6 +291,13 @@ class Test:
         The stereo guard's limit (:func:`check_stereo`, after the refinement): a face
         whose first-frame median ratio of the ray miss distance to
         :func:`expected_miss_distance` exceeds it stops the run.
+    uncertainty
+        Give every point and strain its standard uncertainty (:doc:`/uncertainty`):
+        True for the random part and the systematic inputs of
+        :class:`~stereotriax.uncertainty.SystematicInputs` (the calibrations'
+        covariances, the cell's, stated tolerances) as given here; False (default): no
+        uncertainty, results bit for bit as without the option. The tracker then also
+        gives each position its covariance (``HybridTracker(covariance=True)``).
 
     Raises
     ------
@@ -315,6 +322,7 @@ class Test:
         miss_tolerance: float = 5.0,
         fit_cell: bool = True,
         face_miss_ratio: float = FACE_MISS_RATIO,
+        uncertainty=False,
     ):
         faces = tuple(faces)
         if not faces or not all(isinstance(f, Face) for f in faces):
@@ -361,6 +369,14 @@ class Test:
             )
         self.dot_diameter = None if dot_diameter is None else float(dot_diameter)
         self.miss_tolerance = tol
+        from stereotriax.uncertainty import SystematicInputs
+
+        self.uncertainty = SystematicInputs.of(uncertainty)
+        if self.uncertainty is not None and not self.tracker.covariance:
+            import copy
+
+            self.tracker = copy.copy(self.tracker)
+            self.tracker.covariance = True
 
     def __repr__(self) -> str:
         return (
@@ -606,16 +622,22 @@ class Test:
             return fn(*args) if executor is None else executor.submit(fn, *args)
 
         kept = checkpoint if chunks is not None else None
-        starts, faces, cell = self._detect_first(images, first, cell_states, kept)
+        starts, faces, cell, fits = self._detect_first(images, first, cell_states, kept)
         jobs = self._submit(images, starts, times, chunks, run)
         tracks = {
             c: xr.concat([j if isinstance(j, xr.Dataset) else j.result() for j in js], "time")
             for c, js in jobs.items()
         }
-        points = self._points(tracks, times, faces, cell_states)
+        views = {}
+        points = self._points(tracks, times, faces, cell_states, views)
         mesh = StrainMesh.from_grid(points, layout=self.grid.layout)
         strains = mesh.strains(points, axis=self.axis, cell_axis=self._cell_axes())
         axial = regression_strains(points)
+        propagation = None
+        if self.uncertainty is not None:
+            points, strains, axial, propagation = self._uncertainty(
+                (points, strains, axial), mesh, views, tracks, faces, fits
+            )
         precision = None
         if still is not None:
             frames_still = points.isel(time=still)
@@ -623,7 +645,7 @@ class Test:
             precision = assess.precision(frames_still, windows=windows)
         return Measurement(
             points=points, strains=strains, axial=axial, tracks=tracks, precision=precision,
-            cell=cell,
+            cell=cell, propagation=propagation,
         )  # fmt: skip
 
     def _check_series(self, images, times):
@@ -651,13 +673,13 @@ class Test:
 
     def _detect_first(
         self, images, first, states=None, checkpoint=None
-    ) -> tuple[dict, list, xr.Dataset]:
+    ) -> tuple[dict, list, xr.Dataset, dict]:
         """Detect and number the first frame of every camera; refine the cells; guard.
 
         With a :class:`Checkpoint`, a first frame it has detected before (the same
         content, the same grid) is not detected again. Returns the detections by
-        camera, the faces looking through their refined cells and the ``cell`` Dataset
-        of :class:`Measurement`.
+        camera, the faces looking through their refined cells, the ``cell`` Dataset
+        of :class:`Measurement` and the fits by face (None: not refined).
         """
         starts = {}
         for face in self.faces:
@@ -692,7 +714,7 @@ class Test:
             miss_ratio_nominal=("face", [before[f]["median_ratio"] for f in fits]),
             miss_ratio=("face", [after[f]["median_ratio"] for f in fits]),
         )
-        return starts, faces, annotate(cell, cell_fit_status=STATUS["cell_fit"])
+        return starts, faces, annotate(cell, cell_fit_status=STATUS["cell_fit"]), fits
 
     def _submit(self, images, starts, times, chunks, run) -> dict:
         """Tracking jobs per camera: finished chunks loaded, the others run by ``run``."""
@@ -720,12 +742,19 @@ class Test:
                     jobs[cam].append(run(*job, mine))
         return jobs
 
-    def _points(self, tracks: Mapping[str, xr.Dataset], times, faces=None, states=None):
-        """Triangulate every face (through its refined cell) and flag wide misses."""
+    def _points(
+        self, tracks: Mapping[str, xr.Dataset], times, faces=None, states=None, views=None
+    ):
+        """Triangulate every face (through its refined cell) and flag wide misses.
+
+        ``views``, a dict, receives per face the labels and pixels triangulated.
+        """
         per_face = []
+        views = {} if views is None else views
         for face in self.faces if faces is None else faces:
             labels, uv = match_views([tracks[c] for c in face.cameras])
             uv = self._correct_eccentricity(face, labels, uv)
+            views[face.name] = (labels, uv)
             cams = list(face.cameras.values())
             tri = cellfit.triangulate_states(cams, uv, face.cell, states, refine=self.refine)
             expected = expected_miss_distance(face, tri.points, uv)
@@ -745,7 +774,40 @@ class Test:
         points.attrs["miss_tolerance"] = self.miss_tolerance
         return points
 
-    def _correct_eccentricity(self, face: Face, labels, uv: np.ndarray) -> np.ndarray:
+    def _uncertainty(self, results, mesh, views, tracks, faces, fits):
+        """Every point's, strain's and regression strain's random and systematic errors.
+
+        ``results``: the points, strains and regression strains; ``faces`` look through
+        the cells refined by ``fits`` (by face name, None: not refined), whose
+        covariances stand in for the stated cell's (``cellfit``'s standard errors).
+        """
+        from stereotriax import uncertainty as unc
+
+        points, strains, axial = results
+        inputs = self.uncertainty.with_cell_fits(fits)
+        views_of = []
+        for face in faces:
+            labels, uv = views[face.name]
+            duv = None
+            if self.dot_diameter is not None and inputs.dot_diameter > 0:
+                h = 0.01 * self.dot_diameter  # the offsets are smooth in the diameter
+                up = self._correct_eccentricity(face, labels, uv, self.dot_diameter + h)
+                dn = self._correct_eccentricity(face, labels, uv, self.dot_diameter - h)
+                duv = np.nan_to_num((up[:, 0] - dn[:, 0]) / (2 * h))
+            cov = unc.matched_covariance([tracks[c] for c in face.cameras], labels)
+            views_of.append(
+                unc.FaceViews(face.name, face.cameras, face.cell, labels, uv, cov, duv)
+            )
+        points, prop = unc.points_uncertainty(points, views_of, inputs, refine=self.refine)
+        strains, prop = unc.strains_uncertainty(
+            strains, points, mesh, prop, axis=self.axis, cell_axis=self._cell_axes()
+        )
+        axial, _ = unc.regression_uncertainty(axial, points, prop)
+        for ds in (strains, axial):
+            ds.attrs["uncertainty_covers"] = prop.covers
+        return points, strains, axial, prop
+
+    def _correct_eccentricity(self, face: Face, labels, uv: np.ndarray, diameter=None):
         """Pixels ``(n_camera, n_time, n_label, 2)`` corrected for the dots' eccentricity.
 
         The identity without ``dot_diameter``. Otherwise the first frame is
@@ -753,6 +815,7 @@ class Test:
         subtracted from every frame (see
         :func:`stereotriax.eccentricity.correct_first_frame` for why one correction
         per target serves every frame); views too oblique to trust stay uncorrected.
+        ``diameter`` stands in for ``dot_diameter`` (the uncertainty's derivative).
         """
         if self.dot_diameter is None:
             return uv
@@ -761,13 +824,15 @@ class Test:
         out, offsets, used = correct_first_frame(
             list(face.cameras.values()),
             uv,
-            dot_diameter=self.dot_diameter,
+            dot_diameter=self.dot_diameter if diameter is None else diameter,
             cell=face.cell,
             rows=labels.get_level_values(0).to_numpy(),
             axis="cell" if self.axis == "cell" else "fitted",
             refine=self.refine,
         )
         for name, off in zip(face.cameras, offsets, strict=True):
+            if diameter is not None:  # a derivative's evaluation: nothing to report
+                break
             size = np.linalg.norm(off.offset, axis=-1)
             log.info(
                 "eccentricity %s (normals from the %s axis): median %.4f px, max %.4f px, "

@@ -59,8 +59,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
-from collections.abc import Sequence
 
 import numpy as np
 import xarray as xr
@@ -68,10 +66,12 @@ from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
 from stereotriax import _ptv_step
+from stereotriax import _tracking_errors as errors
 from stereotriax import subpixel as sp
+from stereotriax._frames import _Frames
 from stereotriax._neighbours import check_motion, neighbour_affine, search_again
 from stereotriax._validation import check_choice
-from stereotriax.errors import ImageReadError, TrackingError
+from stereotriax.errors import TrackingError
 from stereotriax.vocabulary import STATUS, annotate
 
 __all__ = ["HybridTracker", "TrackingSession"]
@@ -90,65 +90,6 @@ TEMPLATES = ("reference", "previous", "auto")
 PTV_MODES = ("auto", "always")
 GRADIENTS = ("central", "spline")
 SUBSET_PIXELS = ("edge", "all")
-
-
-# --- frame sources --------------------------------------------------------------------
-
-
-class _Frames:
-    """Random access to frames given as arrays, image paths or a dask array.
-
-    An :class:`~stereotriax.io.ImageSeries` is a sequence of paths decoded on access.
-    An item that is None (no photo) or an :class:`~stereotriax.io.FrameFlag` (a photo
-    a checked series skips) is returned as a FrameFlag: the frame is flagged, not
-    tracked.
-    """
-
-    def __init__(self, frames):
-        self._dask = type(frames).__module__.split(".")[0] == "dask"
-        if self._dask or isinstance(frames, np.ndarray):
-            if frames.ndim != 3:
-                raise ValueError(
-                    f"frames as an array must have shape (time, height, width); got {frames.shape}"
-                )
-        elif isinstance(frames, (str, os.PathLike)) or not isinstance(frames, Sequence):
-            raise TypeError(
-                "frames must be a sequence of 2D arrays or image paths, a (time, height, "
-                f"width) array or a dask array; got {type(frames).__name__}"
-            )
-        self._frames = frames
-
-    def __len__(self) -> int:
-        return len(self._frames)
-
-    def __getitem__(self, i: int):
-        """Frame ``i``: a 2D array, or the FrameFlag of a photo to skip (io.check_series)."""
-        item = self._frames[i]
-        if self._dask:
-            item = item.compute()
-        if item is None or type(item).__name__ == "FrameFlag":
-            from stereotriax.io import FrameFlag
-
-            if item is None:
-                return FrameFlag(status="missing", reason=f"frame {i} is None (no photo)")
-            return item
-        if isinstance(item, (str, os.PathLike)):
-            # io.read_image refuses truncated JPEGs, which OpenCV fills with grey
-            from stereotriax.io import read_image
-
-            try:
-                return read_image(item, grey=True)
-            except ImageReadError as exc:
-                raise ImageReadError(f"frame {i}: {exc}") from exc
-        arr = np.asarray(item)
-        if arr.ndim != 2:
-            raise ValueError(
-                f"frame {i} has shape {arr.shape}; frames must be 2D greyscale images "
-                "(convert colour images first, e.g. cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))"
-            )
-        if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
-            raise TypeError(f"frame {i} has dtype {arr.dtype}; expected a real numeric image")
-        return arr
 
 
 def _take(ref: sp.IcgnReference, sel) -> sp.IcgnReference:
@@ -261,6 +202,13 @@ class HybridTracker:
         and close, the square subset cuts the neighbours' edges and ``"all"`` is biased
         (5 px dots: max ``|bias|`` 0.0087 px and 2.4x the RMS error of a plain IC-GN on
         a 21 x 21 subset, against 0.0017 px and 0.75x for ``"edge"``).
+    covariance : bool
+        Also give each measured position its random error: the 2x2 covariance of
+        ``(u, v)`` from the correlation itself (the match's residual and the
+        template's Gauss-Newton matrix; ``subpixel.icgn_position_covariance``,
+        :doc:`/uncertainty`), as ``u_random_error``, ``v_random_error`` and
+        ``uv_random_correlation`` in the result. False (default): the result holds the
+        positions only, bit for bit as without the option.
     ptv : {"auto", "always"}
         When the PTV estimate (binarised centroid) is computed. ``"always"``: for
         every target in every frame, the paper's hybrid taken literally. ``"auto"``
@@ -274,6 +222,8 @@ class HybridTracker:
         ``"auto"`` gives the same positions at a fraction of the cost
         (``benchmarks/tracking.py``).
     """
+
+    covariance = False  # trackers pickled before the option existed
 
     def __init__(
         self,
@@ -294,6 +244,7 @@ class HybridTracker:
         ptv: str = "auto",
         gradient: str = "central",
         subset_pixels: str = "edge",
+        covariance: bool = False,
     ):
         self.method = check_choice("method", method, METHODS)
         self.template = check_choice("template", template, TEMPLATES)
@@ -330,6 +281,9 @@ class HybridTracker:
         self.ptv = check_choice("ptv", ptv, PTV_MODES)
         self.gradient = check_choice("gradient", gradient, GRADIENTS)
         self.subset_pixels = check_choice("subset_pixels", subset_pixels, SUBSET_PIXELS)
+        if not isinstance(covariance, bool | np.bool_):
+            raise TypeError(f"covariance must be True or False; got {covariance!r}")
+        self.covariance = bool(covariance)
 
     def __repr__(self) -> str:
         keys = [
@@ -349,6 +303,8 @@ class HybridTracker:
             "gradient",
             "subset_pixels",
         ]
+        if self.covariance:  # shown only when on: the repr of a default tracker is unchanged
+            keys.append("covariance")
         opts = ", ".join(f"{k}={getattr(self, k)!r}" for k in keys)
         return f"HybridTracker({self.method!r}, {opts})"
 
@@ -577,9 +533,12 @@ class TrackingSession:
         zn = np.full((n_t, n), np.nan)
         st = np.full((n_t, n), _T.lost, np.int8)
         fs = np.zeros(n_t, np.int8)
+        cov = [] if self.tracker.covariance else None  # one (n, 2, 2) or None a frame
         k0 = 0
         if with_first:
             u[0], v[0], zn[0], st[0] = self._first
+            if cov is not None:  # the reference photo: every later one is measured from it
+                cov.append(errors.reference_covariance(st[0] == _T.tracked))
             k0 = 1
         desc, quiet = getattr(self, "label", "tracking"), not self.tracker.progress or not indices
         bar = tqdm(indices, disable=quiet, desc=desc, unit="frame")
@@ -587,11 +546,13 @@ class TrackingSession:
             img = src[i]
             flag = self._skip(img)
             if flag is not None:  # not tracked: targets lost (NaN), state kept
+                cov is None or cov.append(None)
                 fs[k] = flag
                 self.frames_done += 1
                 continue
             fs[k], pos, zn[k], st[k] = run.step(img, self.frames_done)
             v[k], u[k] = pos[:, 0], pos[:, 1]
+            cov is None or cov.append(run.errors.last)
             self.frames_done += 1
         bar.close()
         ds = xr.Dataset(
@@ -612,6 +573,8 @@ class TrackingSession:
             search=cfg.search,
             tracker=repr(cfg),
         )
+        if cov is not None:
+            ds = ds.assign(errors.covariance_variables(cov, n))
         return annotate(ds, status=_T, frame_status=_F)
 
 
@@ -665,6 +628,8 @@ class _Run:
         #: each target's own dot level and PTV blob area (pixel2) in frame 0 (_ptv_step)
         self.level_t0: np.ndarray | None = None
         self.area_t0: np.ndarray | None = None
+        #: the random errors' state (HybridTracker(covariance=True)), else None
+        self.errors = errors.ErrorState.start(n) if cfg.covariance else None
 
     def _probe_area(self, img, pos):
         half = int(min(40, (min(img.shape) - 1) // 2))
@@ -680,6 +645,8 @@ class _Run:
         """(Re)build the templates of targets ``sel`` from frame ``t`` at ``pos[sel]``."""
         cfg = self.cfg
         self.t_template[sel] = t
+        if self.errors is not None:  # the templates' part of the errors is to compute
+            self.errors.unit = None
         center = np.rint(pos[sel]).astype(np.int64)
         if cfg.method == "icgn":
             half = self.radius + cfg.order + 3
@@ -913,6 +880,8 @@ class _Run:
         # neighbours could vouch for: the labelled seeds stand in for that check once
         reseeded = self.reseeded
         self.reseeded = False
+        if self.errors is not None:
+            self.errors.last = None
         if cfg.method == "icgn" and self.nbr is not None and not reseeded:
             self._shape_from_neighbours()
         pos, zncc, ok, inside, aff, contrast, mean = self._measure(
@@ -970,6 +939,8 @@ class _Run:
             upd = np.flatnonzero(measured & (zncc < cfg.zncc_threshold))
         else:
             upd = np.empty(0, np.int64)
+        if self.errors is not None:
+            errors.track(self, img, zncc, measured, upd)
         if upd.size:
             self._set_templates(img, self.pos, upd, t)
             bad_t = upd[~self._template_ok()[upd]]

@@ -54,6 +54,14 @@ volume_change = "cm3"
 [photo_times]
 source = "exif"
 
+[uncertainty]
+print_scale = 0.001
+[uncertainty.cell]
+n_water = 0.002
+[uncertainty.log]
+[uncertainty.log.axial_load]
+resolution = 0.001
+
 [[faces]]
 name = "front"
 calibration = "cameras.json"

@@ -200,6 +200,8 @@ TEST = [
     ("fit_cell", "1", "true or false"),
     ("face_miss_ratio", '"3"', "write 3, without quotes"),
     ("face_miss_ratio", "1.0", "a number > 1"),
+    ("uncertainty", '"true"', "write true, without quotes"),
+    ("uncertainty", "1", "true or false"),
 ]
 
 SPECIMEN = [
@@ -276,6 +278,34 @@ PHOTO_TIMES = [
     ("tolerance", "0", "a number > 0 (s)"),
 ]
 
+UNCERTAINTY = [
+    ("print_scale", '"0.001"', "without quotes"),
+    ("print_scale", "-0.001", "a number >= 0"),
+    ("sheet_dot_diameter", "true", "a number >= 0 (mm)"),
+    ("sheet_dot_diameter", "-1", "a number >= 0 (mm)"),
+    ("dot_diameter", "[0.05]", "a number >= 0 (mm)"),
+    ("dot_diameter", "nan", "a number >= 0 (mm)"),
+    ("cell", "0.1", "expected a table"),
+    ("cell", '"0.1"', "expected a table"),
+    ("log", "5", "expected a table"),
+    ("log", "[1]", "expected a table"),
+]
+UNCERTAINTY_CELL = [
+    (k, v, "a number >= 0")
+    for k in (
+        "outer_radius", "inner_radius", "n_air", "n_wall", "n_water",
+        "axis_x", "axis_z", "tilt_x", "tilt_z",
+    )
+    for v in ('"0.1"', "-0.1")
+]  # fmt: skip
+UNCERTAINTY_LOG = [(q, v, "expected a table") for q in QUANTITIES[:6] for v in ("5", "0.001")]
+UNCERTAINTY_CHANNEL = [
+    ("resolution", '"0.001"', "without quotes"),
+    ("resolution", "-0.001", "a number >= 0"),
+    ("accuracy", "true", "a number >= 0"),
+    ("accuracy", "-0.005", "a number >= 0"),
+]
+
 CAMERA = [
     ("name", "5", "a non-empty string"),
     ("name", '""', "a non-empty string"),
@@ -295,6 +325,10 @@ RUN_TABLES = {
     "[log.columns]": LOG_COLUMNS,
     "[log.units]": LOG_UNITS,
     "[photo_times]": PHOTO_TIMES,
+    "[uncertainty]": UNCERTAINTY,
+    "[uncertainty.cell]": UNCERTAINTY_CELL,
+    "[uncertainty.log]": UNCERTAINTY_LOG,
+    "[uncertainty.log.<channel>]": UNCERTAINTY_CHANNEL,
 }
 
 
@@ -367,6 +401,34 @@ test_log_units_values = _table_test("[log.units]", LOG_UNITS)
 
 
 test_photo_times_values = _table_test("[photo_times]", PHOTO_TIMES)
+
+
+def _uncertainty_block(text: str, block: str) -> str:
+    """The run file with its [uncertainty] tables replaced by ``block``."""
+    head, rest = text.split("[uncertainty]\n", 1)
+    return head + block + rest[rest.index("[[faces]]") :]
+
+
+@pytest.mark.parametrize(("key", "value", "expected"), UNCERTAINTY, ids=_ids(UNCERTAINTY))
+def test_uncertainty_values(project, run_text, key, value, expected):
+    path = project / "uncertainty.toml"
+    path.write_text(_uncertainty_block(run_text, f"[uncertainty]\n{key} = {value}\n\n"))
+    where = f"[uncertainty.{key}]" if key in ("cell", "log") else f"[uncertainty].{key}"
+    _refused(path, load_config, where, value, expected)
+
+
+test_uncertainty_cell_values = _table_test("[uncertainty.cell]", UNCERTAINTY_CELL)
+
+
+@pytest.mark.parametrize(("key", "value", "expected"), UNCERTAINTY_LOG, ids=_ids(UNCERTAINTY_LOG))
+def test_uncertainty_log_values(project, run_text, key, value, expected):
+    path = project / "uncertainty_log.toml"
+    block = f"[uncertainty]\n[uncertainty.log]\n{key} = {value}\n\n"
+    path.write_text(_uncertainty_block(run_text, block))
+    _refused(path, load_config, f"[uncertainty.log.{key}]", value, expected)
+
+
+test_uncertainty_channel_values = _table_test("[uncertainty.log.axial_load]", UNCERTAINTY_CHANNEL)
 
 
 @pytest.mark.parametrize(
@@ -650,13 +712,13 @@ def test_class_tables_hold_the_class_options():
     from stereotriax import _schema
     from stereotriax._tables import init_keys
 
-    for table, extra in (
-        (_schema.grid_table(), set()),
-        (_schema.tracker_table(), set()),
-        (_schema.cell_table(), set()),
-        (_schema.sheet_table(), {"csv"}),
+    for table, extra, other in (
+        (_schema.grid_table(), set(), set()),
+        (_schema.tracker_table(), set(), {"covariance"}),  # [test] uncertainty sets it
+        (_schema.cell_table(), set(), set()),
+        (_schema.sheet_table(), {"csv"}, set()),
     ):
-        assert table.names == init_keys(table.cls) | extra, table.name
+        assert table.names == (init_keys(table.cls) - other) | extra, table.name
     test_keys = _schema.test_table().names - {"stationary", "reference_frames"}
     assert test_keys == init_keys(_schema.test_table().cls) - {
         "faces", "grid", "tracker", "dot_diameter",
@@ -703,6 +765,7 @@ def test_no_value_reaches_a_user_as_anything_but_a_configuration_error(
     for header, cases in tables.items():
         for key in dict.fromkeys(k for k, *_ in cases):
             for value in WRONG:
+                header = header.replace("<channel>", "axial_load")  # a table of each
                 path.write_text(_set(run_text, header, key, value))
                 try:
                     load_config(path)

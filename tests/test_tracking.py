@@ -510,11 +510,14 @@ def test_repr_and_no_state_between_calls(grid):
 
 
 @pytest.mark.parametrize(
-    ("method", "template"),
-    [("icgn", "reference"), ("icgn", "previous"), ("icgn", "auto"), ("biquadratic", "auto")],
-)
+    ("method", "template", "covariance"),
+    [("icgn", "reference", False), ("icgn", "previous", False), ("icgn", "auto", False),
+     ("biquadratic", "auto", False),
+     # with the random errors: their noise model and templates' covariances kept
+     ("icgn", "previous", True), ("biquadratic", "auto", True)],
+)  # fmt: skip
 def test_session_in_chunks_through_a_checkpoint_equals_one_call(
-    grid, rng, tmp_path, method, template
+    grid, rng, tmp_path, method, template, covariance
 ):
     import json
 
@@ -523,18 +526,27 @@ def test_session_in_chunks_through_a_checkpoint_equals_one_call(
     pos, rows, cols, _ = grid
     shifts = np.cumsum(np.full((9, 2), 0.37), axis=0) - 0.37
     frames = [render(pos + s, noise=2.0, rng=rng) for s in shifts]
-    tracker = HybridTracker(method, template=template, progress=False)
+    opts = {"template": template, "covariance": covariance}
+    tracker = HybridTracker(method, progress=False, **opts)
     whole = tracker.track(frames, start_ds(pos, rows, cols))
     session = tracker.session(frames[0], start_ds(pos, rows, cols))
     parts = [session.first(), session.advance(frames[1:4], times=np.arange(1, 4))]
     # a checkpoint written and read back: arrays in an .npz, the rest through JSON
     meta = json.loads(json.dumps(write_session(session, tmp_path / "s.npz")))
-    again = HybridTracker(method, template=template, progress=True)  # progress: no result
+    assert covariance is ("u_random_error" in whole)
+    noise = covariance and method == "icgn"  # the photos' noise, estimated by frame 1
+    assert noise is _stored("errors.noise", tmp_path / "s.npz")
+    again = HybridTracker(method, progress=True, **opts)  # progress: no result
     session = read_session(tmp_path / "s.npz", meta, again, n=len(pos))
     session.tracker.progress = False
     parts.append(session.advance(frames[4:], times=np.arange(4, 9)))
     assert session.frames_done == 9
     xr.testing.assert_identical(xr.concat(parts, "time"), whole)
+
+
+def _stored(name: str, path) -> bool:
+    with np.load(path) as npz:
+        return name in npz.files
 
 
 def test_reseeded_session_tracks_an_independent_time_chunk(grid, rng):
