@@ -25,7 +25,7 @@ import numpy as np
 import xarray as xr
 
 from stereotriax._validation import as_points, check_choice
-from stereotriax.camera import CalibrationReport, PinholeCamera
+from stereotriax.camera import DISTORTION_MODELS, CalibrationReport, PinholeCamera
 from stereotriax.errors import CalibrationError
 
 __all__ = [
@@ -409,8 +409,9 @@ def calibrate_from_targets(
     intrinsics : PinholeCamera, optional
         Known intrinsics and distortion (e.g. from :func:`calibrate_intrinsics_opencv`):
         then only the pose is estimated (``cv2.solvePnP``) and refined.
-    distortion : {"none", "k1", "k1k2", "brown"}
-        Distortion to fit in the refinement (without ``intrinsics``).
+    distortion : {"none", "k1", "k1k2", "k1k2p1p2", "brown"}
+        Distortion to fit in the refinement (without ``intrinsics``); see
+        :meth:`PinholeCamera.refine`.
     loss, f_scale
         Robust loss of the refinement (see :meth:`PinholeCamera.refine`).
     min_points : int
@@ -654,8 +655,9 @@ def calibrate_camera_from_photos(
         Detection options (default: red reference row, green reference column).
     intrinsics : PinholeCamera, optional
         Known intrinsics and distortion (OpenCV chessboard calibration).
-    distortion : {"none", "k1", "k1k2", "brown"}
-        Distortion fitted in the refinement (without ``intrinsics``).
+    distortion : {"none", "k1", "k1k2", "k1k2p1p2", "brown"}
+        Distortion fitted in the refinement (without ``intrinsics``); ``"k1k2p1p2"``
+        for a lens that distorts (:doc:`/algorithms`, "Distortion in the loop").
     min_points : int
         Fewest matched targets accepted (over all photos).
     dot_diameter : float, optional
@@ -682,7 +684,7 @@ def calibrate_camera_from_photos(
     """
     from stereotriax.targets import TargetGrid
 
-    check_choice("distortion", distortion, ("none", "k1", "k1k2", "brown"))
+    check_choice("distortion", distortion, DISTORTION_MODELS)
     if len(photos) == 0:
         raise CalibrationError(f"camera {name!r}: no photos of the calibration sheet given")
     grid = grid or TargetGrid()

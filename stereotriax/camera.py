@@ -41,6 +41,7 @@ DISTORTION_MODELS: dict[str, tuple[int, ...]] = {
     "none": (),
     "k1": (0,),
     "k1k2": (0, 1),
+    "k1k2p1p2": (0, 1, 2, 3),
     "brown": (0, 1, 2, 3, 4),
 }
 _DIST_NAMES = ("k1", "k2", "p1", "p2", "k3")
@@ -595,9 +596,12 @@ class PinholeCamera:
             Measured pixels.
         xyz : array_like, shape (n, 3)
             Known world coordinates (mm).
-        distortion : {"none", "k1", "k1k2", "brown"}
-            Distortion coefficients to fit (``"brown"``: k1, k2, p1, p2, k3). Others
-            are held at zero. With ``"none"`` the result has ``dist=None``.
+        distortion : {"none", "k1", "k1k2", "k1k2p1p2", "brown"}
+            Distortion coefficients to fit (``"k1k2p1p2"``: OpenCV's four, radial and
+            decentring; ``"brown"``: k1, k2, p1, p2, k3). Others are held at zero.
+            With ``"none"`` the result has ``dist=None``. A lens's decentring (p1, p2
+            of 1e-4) left out of the model moves the camera's centre by 0.05 mm
+            (:doc:`/algorithms`, "Distortion in the loop").
         loss : {"linear", "soft_l1", "huber", "cauchy", "arctan"}
             Robust loss of :func:`scipy.optimize.least_squares`.
         f_scale : float
