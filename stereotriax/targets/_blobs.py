@@ -84,7 +84,53 @@ def _weighted_centroid(labels, grey, lab, x, y, bw, bh, polarity):
         return None
     cx = (wgt.sum(axis=0) * np.arange(xa, xb)).sum() / sw
     cy = (wgt.sum(axis=1) * np.arange(ya, yb)).sum() / sw
-    return cx, cy
+    # how far a gain gradient k (1/px) would pull the centroid: M k (_gain_corrected)
+    lit_img = 255.0 - g if polarity == "dark" else g
+    sign = -1.0 if polarity == "dark" else 1.0
+    jj, ii = np.nonzero(region)
+    dx, dy = ii + xa - cx, jj + ya - cy
+    li = lit_img[jj, ii]
+    moments = sign * np.array([(dx * dx * li).sum(), (dx * dy * li).sum(), (dy * dy * li).sum()])
+    lit = 255.0 - bg if polarity == "dark" else peak
+    return cx, cy, moments / sw, lit
+
+
+def _gain_corrected(u, v, moments, lit, shape):
+    """Weighted centroids freed of the pull of a smooth gain gradient, ``(u, v)``.
+
+    Vignetting and uneven light multiply a dot and its surround alike: a gain
+    ``1 + k.(x - c)`` across a dot tilts its weights and moves its grey-level centroid
+    by ``M k``, ``M`` the weights' second moments in the lit intensity (toward the
+    brighter side, a bias that grows toward the frame's corners: 0.02 px at a quarter
+    of the paper's resolution for 30 % vignetting). The gain's logarithm is fitted as
+    a quadratic over the image to the lit level of every blob (the dots' for light
+    dots, the membrane's round them for dark ones; blobs off the fit by more than
+    three robust sigmas, such as coloured dots, are left out of it), and ``M k``
+    subtracted. Fewer than 12 blobs: unchanged.
+    """
+    ok = np.isfinite(u) & np.isfinite(lit) & (lit > 0)
+    if ok.sum() < 12:
+        return u, v
+    h, w = shape
+    su, sv = 0.5 * w, 0.5 * h
+    x, y = (u - su) / su, (v - sv) / sv
+
+    def basis(x, y):
+        return np.stack([np.ones_like(x), x, y, x * x, x * y, y * y], axis=1)
+
+    A = basis(x[ok], y[ok])
+    b = np.log(lit[ok])
+    keep = np.ones(b.size, dtype=bool)
+    for _ in range(3):
+        coef = np.linalg.lstsq(A[keep], b[keep], rcond=None)[0]
+        res = b - A @ coef
+        keep = np.abs(res) <= max(3.0 * 1.4826 * _mad(res[keep]), 0.01)
+    gx = (coef[1] + 2 * coef[3] * x + coef[4] * y) / su  # d ln(gain) / du, 1/px
+    gy = (coef[2] + coef[4] * x + 2 * coef[5] * y) / sv
+    du = moments[:, 0] * gx + moments[:, 1] * gy
+    dv = moments[:, 1] * gx + moments[:, 2] * gy
+    fix = ok & np.isfinite(du) & np.isfinite(dv)
+    return np.where(fix, u - du, u), np.where(fix, v - dv, v)
 
 
 _DISK5 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
@@ -102,6 +148,8 @@ def _blob_shapes(labels, stats, cand, grey, thr, polarity, weighted):
     holes = np.zeros(n)
     wu = np.full(n, np.nan)
     wv = np.full(n, np.nan)
+    moments = np.full((n, 3), np.nan)
+    lit = np.full(n, np.nan)
     for k, lab in enumerate(cand):
         x, y, bw, bh = stats[lab, :4]
         crop = (labels[y : y + bh, x : x + bw] == lab).astype(np.uint8)
@@ -119,7 +167,9 @@ def _blob_shapes(labels, stats, cand, grey, thr, polarity, weighted):
         if weighted:
             c = _weighted_centroid(labels, grey, lab, x, y, bw, bh, polarity)
             if c is not None:
-                wu[k], wv[k] = c
+                wu[k], wv[k], moments[k], lit[k] = c
+    if weighted:
+        wu, wv = _gain_corrected(wu, wv, moments, lit, grey.shape)
     return per, outer, holes, wu, wv
 
 
