@@ -27,6 +27,7 @@ import xarray as xr
 from stereotriax._validation import as_points, check_choice
 from stereotriax.camera import DISTORTION_MODELS, CalibrationReport, PinholeCamera
 from stereotriax.errors import CalibrationError
+from stereotriax.residuals import residual_figure, residual_pattern
 
 __all__ = [
     "IntrinsicCalibration",
@@ -770,11 +771,16 @@ def calibration_problems(
     *,
     rms_threshold: float | None = None,
     cell_outer_radius: float | None = None,
+    patterns: Mapping | None = None,
 ) -> list[str]:
     """What is wrong with a set of calibrated cameras, one sentence each (empty: nothing).
 
     Checks: a camera centre inside the cell (closer to the cell axis than
-    ``cell_outer_radius``), a reprojection RMS above ``rms_threshold`` (pixel).
+    ``cell_outer_radius``), a reprojection RMS above ``rms_threshold`` (pixel), and
+    residuals with the pattern of a lens distortion the model leaves out
+    (:func:`stereotriax.residuals.residual_pattern`, computed unless ``patterns`` gives
+    them by camera): the refusal names the residual figure of the report
+    (``<camera>_residuals.png``) and the model to fit.
     """
     out = []
     for name, r in results.items():
@@ -786,14 +792,26 @@ def calibration_problems(
                 "(outer_radius, pitch, reference_angle) are those of the printed sheet, and "
                 "calibration.cell_outer_radius"
             )
+        pattern = patterns[name] if patterns is not None else residual_pattern(r)
+        lens = pattern.verdict(f"{name}_residuals.png") if pattern.fit_distortion else None
         if rms_threshold is not None and not r.rms_px <= rms_threshold:
             w = r.worst(1)
+            todo = (
+                lens
+                or f'Fit distortion (distortion = "{pattern.richer or "k1k2p1p2"}"), give '
+                "intrinsics from chessboard views"
+            )
             out.append(
                 f"camera {name!r}: reprojection RMS {r.rms_px:.3f} px is above the threshold "
                 f"{rms_threshold:g} px (worst target row {int(w.row[0])}, col {int(w.col[0])}: "
-                f'{float(w.error[0]):.2f} px). Fit distortion (distortion = "k1k2"), give '
-                "intrinsics from chessboard views, check the sheet lies flat on the cell and "
-                "the photos are sharp, or raise rms_threshold if this is the expected accuracy"
+                f"{float(w.error[0]):.2f} px); {todo}; check the sheet lies flat on the cell "
+                "and the photos are sharp, or raise rms_threshold if this is the expected "
+                "accuracy"
+            )
+        elif lens:
+            out.append(
+                f"camera {name!r}: reprojection RMS {r.rms_px:.3f} px, but {lens}: a model "
+                "that leaves the lens out moves the camera (0.05 mm for decentring of 1e-4)"
             )
     return out
 
@@ -805,33 +823,90 @@ def write_calibration_report(
     problems: Sequence[str] = (),
     n_worst: int = 10,
     settings: Mapping | None = None,
+    patterns: Mapping | None = None,
+    sheet: Mapping | None = None,
 ) -> dict:
     """Write the calibration report: numbers, residuals and figures.
 
     Files in ``folder``: ``summary.json`` (per camera: ``rms_px``, ``n_points``,
-    centre, distance from the cell axis, and the ``problems``), ``cameras.csv`` (camera
-    centres, mm, and their distances from the cell axis), ``residuals.csv`` (every
-    matched target: camera, photo, row, col, u, v, du, dv, error in pixel, x, y, z in
-    mm), ``worst_residuals.csv`` (the ``n_worst`` largest per camera) and
-    ``<camera>_residuals.png`` (residual vectors over the image).
+    centre, distance from the cell axis, what its residuals say (``residuals``:
+    :meth:`stereotriax.residuals.ResidualPattern.to_dict` and its ``verdict``); the
+    sheet's geometry, the ``problems``), ``report.txt`` (the same in sentences),
+    ``cameras.csv`` (camera centres, mm, and their distances from the cell axis),
+    ``residuals.csv`` (every matched target: camera, photo, row, col, u, v, du, dv,
+    error in pixel, x, y, z in mm), ``worst_residuals.csv`` (the ``n_worst`` largest
+    per camera) and ``<camera>_residuals.png`` (the residual vectors over the image and
+    the radial residual against the image radius:
+    :func:`stereotriax.residuals.residual_figure`).
+
+    Parameters
+    ----------
+    folder
+        The report folder (created).
+    results : mapping of str to SheetCalibration
+    problems : sequence of str
+        :func:`calibration_problems`.
+    n_worst : int
+        Worst targets per camera in ``worst_residuals.csv``.
+    settings : mapping, optional
+        Recorded as given.
+    patterns : mapping of str to ResidualPattern, optional
+        By camera (computed when None).
+    sheet : mapping, optional
+        The sheet's geometry (:meth:`stereotriax.sheetfit.SheetFit.to_dict`).
 
     Returns
     -------
     dict
         The summary written to ``summary.json``.
     """
-    import csv
     import json
     from pathlib import Path
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    patterns = patterns or {n: residual_pattern(r) for n, r in results.items()}
+    cams = {}
+    for n, r in results.items():
+        verdict = patterns[n].verdict(f"{n}_residuals.png")
+        cams[n] = {**r.facts(), "residuals": {**patterns[n].to_dict(), "verdict": verdict}}
     summary = {
-        "cameras": {n: r.facts() for n, r in results.items()},
+        "cameras": cams,
+        "sheet": dict(sheet or {}),
         "problems": list(problems),
         "settings": dict(settings or {}),
     }
     (folder / "summary.json").write_text(json.dumps(summary, indent=2))
+    (folder / "report.txt").write_text(_report_text(summary))
+    _write_tables(folder, results, n_worst)
+    for n, r in results.items():
+        residual_figure(r, patterns[n]).savefig(folder / f"{n}_residuals.png", dpi=100)
+    return summary
+
+
+def _report_text(summary: dict) -> str:
+    """The report's sentences: each camera, the sheet, the problems."""
+    lines = ["stereotriax calibrate: the calibration report", ""]
+    for n, c in summary["cameras"].items():
+        x, y, z = c["centre_mm"]
+        lines.append(
+            f"{n}: RMS {c['rms_px']:.4f} px over {c['n_points']} targets in "
+            f"{c['n_photos']} photo(s); centre ({x:.3f}, {y:.3f}, {z:.3f}) mm, "
+            f"{c['distance_from_axis_mm']:.3f} mm from the cell axis"
+        )
+        lines.append(f"  {c['residuals']['verdict']}")
+    if summary["sheet"]:
+        s = summary["sheet"]
+        lines += ["", f"sheet: {s.get('description', s)}"]
+    lines += ["", "problems:" if summary["problems"] else "no problems"]
+    lines += [f"  {p}" for p in summary["problems"]]
+    return "\n".join(lines) + "\n"
+
+
+def _write_tables(folder, results, n_worst: int) -> None:
+    """``cameras.csv``, ``residuals.csv`` and ``worst_residuals.csv``."""
+    import csv
+
     with open(folder / "cameras.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(
@@ -858,37 +933,3 @@ def write_calibration_report(
                         + [f"{float(q[v]):.5f}" for v in ("u", "v", "du", "dv", "error")]
                         + [f"{float(q[v]):.5f}" for v in ("x", "y", "z")]
                     )
-    for n, r in results.items():
-        residual_figure(r).savefig(folder / f"{n}_residuals.png", dpi=100)
-    return summary
-
-
-def residual_figure(r: SheetCalibration):
-    """Residual vectors of one camera over its image (arrows exaggerated, key shown).
-
-    The figure of ``<camera>_residuals.png`` in the calibration report
-    (:func:`write_calibration_report`): a detached ``matplotlib.figure.Figure`` (no
-    pyplot state, the user's backend left alone).
-    """
-    from matplotlib.figure import Figure
-
-    p = r.points
-    W, H = p.attrs["width"], p.attrs["height"]
-    # the image frame at its aspect beside a colour bar, with room for the title and key
-    fig = Figure(figsize=(6.0, 4.5 * min(2.0, H / W) + 1.4), layout="constrained")
-    ax = fig.add_subplot()
-    big = float(np.percentile(p["error"].values, 95)) or 1.0
-    key = float(f"{big:.1g}")
-    q = ax.quiver(
-        p["u"].values, p["v"].values, p["du"].values, -p["dv"].values, p["error"].values,
-        angles="xy", scale_units="xy", scale=key / (0.04 * W), cmap="viridis",
-    )  # fmt: skip
-    ax.quiverkey(q, 0.55, 1.03, key, f"residual {key:g} px", labelpos="E", coordinates="axes")
-    ax.set_xlim(0, W)
-    ax.set_ylim(H, 0)
-    ax.set_aspect("equal")
-    ax.set_xlabel("u (pixel)")
-    ax.set_ylabel("v (pixel)")
-    fig.suptitle(f"{r.name}: RMS {r.rms_px:.3f} px over {r.n_points} targets", fontsize=10)
-    fig.colorbar(q, ax=ax, label="reprojection error (pixel)", shrink=0.8)
-    return fig
