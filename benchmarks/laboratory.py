@@ -8,7 +8,7 @@ water-filled cell at rest and in undrained loading, the log, ``calibrate.toml`` 
 of :data:`stereotriax.synthetic.DEPARTURES` alone, and for the typical laboratory
 with all of them. Each is measured as ``stereotriax calibrate`` and ``stereotriax run``
 would (:func:`stereotriax.config.calibrate_config`, :func:`stereotriax.config.run_config`;
-``distortion = "k1k2"`` in ``calibrate.toml`` where the lenses distort, the model
+``distortion = "k1k2p1p2"`` in ``calibrate.toml`` where the lenses distort, the model
 ``stereotriax calibrate`` asks for; the case ``distortion, typed none`` shows the
 refusal), then scored against the synthetic truth:
 
@@ -69,7 +69,8 @@ def cases(names):
     typical = Laboratory.typical()
     out = {"ideal": (Laboratory.ideal(), None)}
     for d in DEPARTURES:
-        out[d] = (typical.only(d), None)
+        if d in typical.departures():  # the preset leaves the print's scale at 1
+            out[d] = (typical.only(d), None)
     out["distortion, typed none"] = (typical.only("distortion"), "none")
     out["typical"] = (typical, None)
     if names:

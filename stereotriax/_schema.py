@@ -363,6 +363,7 @@ def run_file() -> Table:
 def sheet_table() -> Table:
     """``[calibration.sheet]``: the sheet's CSV, or its parameters."""
     from stereotriax.sheet import CalibrationSheet
+    from stereotriax.sheetfit import FITS
     from stereotriax.targets import NAMED_COLOURS
 
     pos = {"low": 0.0, "low_open": True, "unit": "mm"}
@@ -383,10 +384,18 @@ def sheet_table() -> Table:
         _str("row_colour", choices=tuple(NAMED_COLOURS)),
         _str("column_colour", choices=tuple(NAMED_COLOURS)),
         _str("name"),
+        _num("scale", low=0.98, high=1.02, default=1.0,
+             doc="The print's scale: the scale bar's measured length over its printed "
+             "length (a printer scales by up to 0.2 %); the sheet's coordinates are scaled "
+             "about its reference dot."),
+        _str("fit", choices=FITS, default="none",
+             doc='Fit with the cameras the wrap radius ("radius", the scale as typed) or '
+             'the print scale ("scale", the radius as typed): the photos determine their '
+             "ratio, not both (`sheetfit`)."),
     )  # fmt: skip
     doc = (
         'The printed sheet: `csv = "sheet/sheet.csv"`, or the parameters given to '
-        "`stereotriax sheet` (`CalibrationSheet`)."
+        "`stereotriax sheet` (`CalibrationSheet`); with either, `scale` and `fit`."
     )
     return Table(name="[calibration.sheet]", keys=keys, cls=CalibrationSheet, doc=doc)
 

@@ -591,7 +591,7 @@ def _radius(spec: dict) -> float | None:
 #     report = "calibration-report"    # folder of the calibration report
 #     cell_outer_radius = 133.0        # mm: every camera centre must lie outside it
 #     rms_threshold = 0.5              # px: refuse a camera whose reprojection RMS is above
-#     distortion = "none"              # "none", "k1", "k1k2" or "brown" (default for cameras)
+#     distortion = "none"              # "none", "k1", "k1k2", "k1k2p1p2", "brown"
 #     min_points = 30                  # fewest numbered targets per camera
 #     perspective_correction = true    # correct each dot's centroid for perspective
 #
@@ -650,6 +650,8 @@ class CalibrationConfig:
     cell_outer_radius: float
     rms_threshold: float
     min_points: int
+    sheet_scale: float = 1.0  # the print's measured scale
+    sheet_fit: str = "none"  # sheetfit.FITS
 
 
 def _image_list(value, where: str, root: Path) -> list[Path]:
@@ -683,6 +685,7 @@ def _sheet(sheet: dict, root: Path):
     """
     from stereotriax.sheet import CalibrationSheet, read_sheet_csv, sheet_csv_parameters
 
+    sheet = {k: v for k, v in sheet.items() if k not in ("scale", "fit")}
     if "csv" not in sheet:
         s = build(CalibrationSheet, sheet, "[calibration.sheet]")
         return s.known_xyz(), s.name, s.dot_diameter, s
@@ -726,7 +729,9 @@ def load_calibration_config(path) -> CalibrationConfig:
     ``rms_threshold``
         Pixel (default 0.5): a camera whose reprojection RMS is above it is refused.
     ``distortion``
-        ``"none"`` (default), ``"k1"``, ``"k1k2"`` or ``"brown"``: fitted with the pose.
+        ``"none"`` (default), ``"k1"``, ``"k1k2"``, ``"k1k2p1p2"`` or ``"brown"``: fitted
+        with the pose (``"k1k2p1p2"`` when the report's residuals grow with the image
+        radius: :doc:`/algorithms`, "Distortion in the loop").
     ``min_points``
         Fewest numbered dots per camera (default 30).
     ``perspective_correction``
@@ -734,7 +739,10 @@ def load_calibration_config(path) -> CalibrationConfig:
         diameter, from the sheet's parameters or its CSV header).
     ``[calibration.sheet]``
         ``csv = "sheet.csv"`` (from ``stereotriax sheet``), or the
-        :class:`~stereotriax.sheet.CalibrationSheet` parameters.
+        :class:`~stereotriax.sheet.CalibrationSheet` parameters; with either,
+        ``scale`` (the print's scale measured on its scale bar, default 1) and ``fit``
+        (``"none"``, ``"radius"``: the wrap radius fitted with the cameras,
+        ``"scale"``: the print scale; :func:`stereotriax.sheetfit.fit_sheet`).
     ``[calibration.grid]``
         Optional :class:`~stereotriax.targets.TargetGrid` options.
     ``[[calibration.cameras]]``
@@ -789,7 +797,8 @@ def _load_calibration_config(path: Path) -> CalibrationConfig:
         known_xyz=known, dot_diameter=dot if correct else None, sheet_name=name, grid=grid,
         cameras=cameras, output=root / cal["output"], report=root / cal["report"],
         cell_outer_radius=cal["cell_outer_radius"], rms_threshold=cal["rms_threshold"],
-        min_points=cal["min_points"],
+        min_points=cal["min_points"], sheet_scale=cal["sheet"]["scale"],
+        sheet_fit=cal["sheet"]["fit"],
     )  # fmt: skip
 
 
@@ -810,7 +819,9 @@ def calibrate_config(path) -> dict:
     Returns
     -------
     dict
-        ``{"cameras": Path, "report": Path, "results": {name: SheetCalibration}}``.
+        ``{"cameras": Path, "report": Path, "results": {name: SheetCalibration},
+        "sheet": dict}`` (the sheet's geometry as used:
+        :meth:`stereotriax.sheetfit.SheetFit.to_dict`).
 
     Raises
     ------
@@ -825,8 +836,12 @@ def calibrate_config(path) -> dict:
     from stereotriax import calibrate as cal
     from stereotriax.errors import CalibrationError
     from stereotriax.io import read_image
+    from stereotriax.residuals import residual_pattern
+    from stereotriax.sheetfit import fit_sheet, scaled_known
 
     cc = load_calibration_config(path)
+    known = scaled_known(cc.known_xyz, cc.sheet_scale)
+    dot = None if cc.dot_diameter is None else cc.dot_diameter * cc.sheet_scale
     results = {}
     for name, c in cc.cameras.items():
         intrinsics = None
@@ -837,30 +852,40 @@ def calibrate_config(path) -> dict:
             log.info("camera %s: %r", name, ic)
             intrinsics = ic.camera
         results[name] = cal.calibrate_camera_from_photos(
-            c["photos"], cc.known_xyz, name=name, grid=cc.grid, intrinsics=intrinsics,
-            distortion=c["distortion"], min_points=cc.min_points, dot_diameter=cc.dot_diameter,
+            c["photos"], known, name=name, grid=cc.grid, intrinsics=intrinsics,
+            distortion=c["distortion"], min_points=cc.min_points, dot_diameter=dot,
         )  # fmt: skip
-        r = results[name]
+    results, sheet = fit_sheet(
+        results, cc.known_xyz, fit=cc.sheet_fit, scale=cc.sheet_scale, dot_diameter=dot
+    )
+    sheet = sheet.to_dict()
+    log.info("%s", sheet["description"])
+    for name, r in results.items():
         log.info(
             "camera %s: RMS %.3f px over %d targets, %.1f mm from the cell axis",
             name, r.rms_px, r.n_points, r.distance_from_axis,
         )  # fmt: skip
+    patterns = {n: residual_pattern(r) for n, r in results.items()}
     problems = cal.calibration_problems(
-        results, rms_threshold=cc.rms_threshold, cell_outer_radius=cc.cell_outer_radius
-    )
+        results, rms_threshold=cc.rms_threshold, cell_outer_radius=cc.cell_outer_radius,
+        patterns=patterns,
+    )  # fmt: skip
     settings = {
         "sheet": cc.sheet_name,
         "rms_threshold_px": cc.rms_threshold,
         "cell_outer_radius_mm": cc.cell_outer_radius,
     }
-    cal.write_calibration_report(cc.report, results, problems=problems, settings=settings)
+    cal.write_calibration_report(
+        cc.report, results, problems=problems, settings=settings, patterns=patterns, sheet=sheet
+    )
     if problems:
         raise CalibrationError(
             "calibration refused (report in " + str(cc.report) + "):\n  " + "\n  ".join(problems)
         )
-    facts = {n: {**r.facts(), "sheet": cc.sheet_name} for n, r in results.items()}
+    facts = {n: {**r.facts(), "sheet": cc.sheet_name, "sheet_geometry": sheet}
+             for n, r in results.items()}  # fmt: skip
     io.save_cameras(cc.output, {n: r.camera for n, r in results.items()}, calibration=facts)
-    return {"cameras": cc.output, "report": cc.report, "results": results}
+    return {"cameras": cc.output, "report": cc.report, "results": results, "sheet": sheet}
 
 
 check_keys.__module__ = __name__  # documented and imported here

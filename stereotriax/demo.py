@@ -112,9 +112,9 @@ class DemoSettings:
         (:class:`~stereotriax.synthetic.laboratory.Laboratory`); the configuration
         files hold the nominal one either way. Default "ideal": exactly as its
         configuration says.
-    distortion : {"none", "k1", "k1k2", "brown"} or None
+    distortion : {"none", "k1", "k1k2", "k1k2p1p2", "brown"} or None
         The lens distortion model the user types in ``calibrate.toml``; None:
-        "k1k2" when the laboratory's lenses distort (what ``stereotriax calibrate``
+        "k1k2p1p2" when the laboratory's lenses distort (what ``stereotriax calibrate``
         tells a user to type), else "none".
     """
 
@@ -135,7 +135,7 @@ class DemoSettings:
         lab = Laboratory.named(self.laboratory)
         object.__setattr__(self, "laboratory", lab)
         if self.distortion is None:
-            object.__setattr__(self, "distortion", "k1k2" if lab.distorts else "none")
+            object.__setattr__(self, "distortion", "k1k2p1p2" if lab.distorts else "none")
         check_choice("distortion", self.distortion, DISTORTION_MODELS)
 
     @classmethod
@@ -194,11 +194,13 @@ output = "cameras{sfx}.json"          # the cameras file `stereotriax run` reads
 report = "calibration-report{sfx}"    # RMS, worst residuals, residual figures, camera centres
 cell_outer_radius = {sheet.outer_radius:g}          # mm: every camera must stand outside the cell
 rms_threshold = 0.3              # px: refuse a camera whose reprojection RMS is larger
-distortion = "{distortion}"{" " * (18 - len(distortion))}# "none", "k1", "k1k2" or "brown"
+distortion = "{distortion}"{" " * (18 - len(distortion))}# "none", "k1k2", "k1k2p1p2", ...
 perspective_correction = true    # dots' image centroids corrected for perspective
 
 [calibration.sheet]
 csv = "sheet{sfx}/sheet.csv"          # written by `stereotriax sheet` with the printed sheet
+# fit = "radius"                 # fit the wrap radius with the cameras (a catalogue radius)
+# scale = 1.0                    # the print's scale: its scale bar measured over printed
 {blocks}"""
 
 

@@ -460,8 +460,8 @@ CALIBRATION_CASES = [
     ("cell_outer_radius", "0", "a number > 0 (mm)"),
     ("rms_threshold", '"0.5"', "without quotes"),
     ("rms_threshold", "0", "a number > 0 (pixel)"),
-    ("distortion", "1", 'one of "none", "k1", "k1k2", "brown"'),
-    ("distortion", '"k1k2k3"', 'one of "none", "k1", "k1k2", "brown"'),
+    ("distortion", "1", 'one of "none", "k1", "k1k2", "k1k2p1p2", "brown"'),
+    ("distortion", '"k1k2k3"', 'one of "none", "k1", "k1k2", "k1k2p1p2", "brown"'),
     ("min_points", "30.5", "an integer >= 6"),
     ("min_points", "5", "an integer >= 6"),
     ("perspective_correction", '"true"', "write true, without quotes"),
@@ -496,6 +496,10 @@ SHEET = [
     ("thickness", "-0.1", "a number >= 0 (mm)"),
     ("margin", '"10"', "without quotes"),
     ("margin", "0", "a number > 0 (mm)"),
+    ("scale", '"1.002"', "without quotes"),
+    ("scale", "1.05", "a number from 0.98 to 1.02"),
+    ("fit", "1", 'one of "none", "radius", "scale"'),
+    ("fit", '"both"', 'one of "none", "radius", "scale"'),
     ("row_colour", "1", 'one of "red", "green"'),
     ("row_colour", '"purple"', 'one of "red", "green"'),
     ("column_colour", "[0, 1, 0]", 'one of "red", "green"'),
@@ -642,7 +646,7 @@ def test_class_tables_hold_the_class_options():
         (_schema.grid_table(), set()),
         (_schema.tracker_table(), set()),
         (_schema.cell_table(), set()),
-        (_schema.sheet_table(), {"csv"}),
+        (_schema.sheet_table(), {"csv", "scale", "fit"}),
     ):
         assert table.names == init_keys(table.cls) | extra, table.name
     test_keys = _schema.test_table().names - {"stationary", "reference_frames"}

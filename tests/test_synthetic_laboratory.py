@@ -96,7 +96,8 @@ def test_docstring_examples_run():
 def test_presets_and_departures():
     typical = Laboratory.typical()
     assert Laboratory.ideal().departures() == []
-    assert typical.departures() == list(DEPARTURES)
+    # every departure but the print's scale, which the preset leaves to the user's scale bar
+    assert typical.departures() == [d for d in DEPARTURES if d != "print_scale"]
     one = typical.only("cell_pose")
     assert one.departures() == ["cell_pose"] and one.cell_offset == typical.cell_offset
     blur = typical.only("blur")
@@ -237,7 +238,7 @@ def test_typical_project_writes_only_the_nominal_configuration(typical_project):
     cfg = io.read_config(out / "test.toml")
     assert cfg["faces"][0]["cell"] == {"outer_radius": 133.0, "inner_radius": 115.0}
     cal = io.read_config(out / "calibrate.toml")
-    assert cal["calibration"]["distortion"] == "k1k2"  # what calibrate tells the user
+    assert cal["calibration"]["distortion"] == "k1k2p1p2"  # what calibrate tells the user
     assert cal["calibration"]["cell_outer_radius"] == 133.0
     # the sheet's CSV is the printed sheet's, for the nominal cell
     c = np.mean([truth.rig.cameras[n].center for n in faces["front"]], axis=0)
@@ -302,7 +303,7 @@ def test_the_demo_is_one_argument_from_the_typical_laboratory():
     assert args.laboratory == "typical"
     assert build_parser().parse_args(["demo"]).laboratory == "ideal"  # the default, for now
     settings = demo.DemoSettings(laboratory=args.laboratory)
-    assert settings.laboratory == Laboratory.typical() and settings.distortion == "k1k2"
+    assert settings.laboratory == Laboratory.typical() and settings.distortion == "k1k2p1p2"
     assert demo.DemoSettings().laboratory == Laboratory.ideal()
     assert demo.DemoSettings().distortion == "none"
     with pytest.raises(ValueError, match="distortion must be one of"):

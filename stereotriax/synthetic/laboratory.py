@@ -136,6 +136,7 @@ DEPARTURES: Mapping[str, tuple[str, ...]] = MappingProxyType(
     {
         "cell_pose": ("cell_offset", "cell_tilt"),
         "cell_radii": ("outer_radius_error", "wall_thickness_error"),
+        "print_scale": ("print_scale",),
         "wall_pressure": ("wall_modulus", "wall_poisson"),
         "water": ("water_temperature", "water_warming", "wavelength_nm"),
         "wall_index": ("wall_index",),
@@ -177,6 +178,9 @@ class Laboratory:
     outer_radius_error, wall_thickness_error : float
         Actual minus nominal outer radius and wall thickness, mm (the calibration
         sheet is wrapped on the actual outer surface; the CSV says nominal).
+    print_scale : float
+        The printed calibration sheet's scale (1: printed at 100 %; a printer scales
+        by up to +-0.2 %): its dots are this much farther apart than its CSV says.
     wall_modulus : float or None
         Young's modulus of the wall, MPa: the wall's radii follow the cell pressure
         of the log (Lame, :func:`stereotriax.media.lame_radii`; zero at calibration).
@@ -225,6 +229,7 @@ class Laboratory:
     cell_tilt: tuple[float, float] = (0.0, 0.0)
     outer_radius_error: float = 0.0
     wall_thickness_error: float = 0.0
+    print_scale: float = 1.0
     wall_modulus: float | None = None
     wall_poisson: float = media.ACRYLIC_POISSON
     water_temperature: float | None = None
@@ -253,6 +258,8 @@ class Laboratory:
         for name in ("outer_radius_error", "wall_thickness_error", "water_warming"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be finite; got {getattr(self, name)!r}")
+        if not (math.isfinite(self.print_scale) and 0.9 <= self.print_scale <= 1.1):
+            raise ValueError(f"print_scale must be within 0.9..1.1; got {self.print_scale!r}")
         if self.wall_modulus is not None and not self.wall_modulus > 0:
             raise ValueError(
                 f"wall_modulus must be positive MPa or None; got {self.wall_modulus!r}"
@@ -313,6 +320,10 @@ class Laboratory:
         * ``outer_radius_error = 0.2``, ``wall_thickness_error = -0.3`` mm: cast
           acrylic tube is sold to about +-0.5 % on the diameter (+-0.7 mm at 266 mm)
           and +-10 % on the wall (+-1.8 mm at 18 mm); a machined cell is closer.
+        * ``print_scale`` stays 1: a printer scales by up to +-0.2 %, which the photos
+          cannot tell from the wrap radius (:mod:`stereotriax.sheetfit`); the user
+          measures the sheet's scale bar. ``typical(print_scale=1.002)`` renders the
+          printer's worst case; :meth:`departures` of the preset leave it out.
         * ``wall_modulus = 3000`` MPa, ``wall_poisson = 0.37``: cast acrylic data
           sheets (2.4-3.3 GPa, 0.35-0.40); the paper's cell deflects about 0.005 mm
           per 100 kPa (Lame gives 0.026 mm on the radius).
@@ -514,13 +525,21 @@ class Laboratory:
     def wrapped_sheet(self, sheet):
         """The printed :class:`~stereotriax.sheet.CalibrationSheet` as wrapped on the cell.
 
-        The same paper (same dots, same name) on the actual outer radius: its dots'
-        true coordinates; the CSV written from ``sheet`` keeps the nominal ones.
+        The same paper (same dots, same name) printed at :attr:`print_scale` (its
+        pitch, dots and margin scaled; placed with its reference row at the typed
+        height and its reference column at the typed angle) on the actual outer
+        radius: its dots' true coordinates; the CSV written from ``sheet`` keeps the
+        nominal ones.
         """
-        if not self.outer_radius_error:
+        if not self.outer_radius_error and self.print_scale == 1.0:
             return sheet
+        s = self.print_scale
         return dataclasses.replace(
-            sheet, outer_radius=sheet.outer_radius + self.outer_radius_error
+            sheet,
+            outer_radius=sheet.outer_radius + self.outer_radius_error,
+            pitch=sheet.pitch * s,
+            dot_diameter=sheet.dot_diameter * s,
+            margin=sheet.margin * s,
         )
 
     # --- light ------------------------------------------------------------------------

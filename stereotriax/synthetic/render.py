@@ -825,9 +825,9 @@ def render_calibration(
         rig = lab.actual_rig(rig)
         if isinstance(sheet, SheetSurface):
             sheet = dataclasses.replace(sheet, sheet=lab.wrapped_sheet(sheet.sheet))
-        elif lab.outer_radius_error:
+        elif lab.outer_radius_error or lab.print_scale != 1.0:
             raise ValueError(
-                "a laboratory with outer_radius_error wraps a printed sheet "
+                "a laboratory with outer_radius_error or print_scale wraps a printed sheet "
                 "(calibration_sheet(sheet=CalibrationSheet(...))), not an all-round Specimen"
             )
     truth = calibration_truth(_sub_rig(rig, names), sheet)
