@@ -731,29 +731,39 @@ def calibrate_camera_from_photos(
     except CalibrationError as exc:
         raise CalibrationError(f"camera {name!r}: {exc}") from exc
     res = cam.project(xyz) + bias - uv
+    points = _sheet_points(uv, res, used, xyz, np.concatenate(idx), rc, name=name, size=size)
+    return SheetCalibration(
+        name=name, camera=cam, report=report, points=points, photos=tuple(labels)
+    )
+
+
+def _sheet_points(uv, res, used, xyz, photo, rc, *, name: str, size) -> xr.Dataset:
+    """The matched dots of one camera as :attr:`SheetCalibration.points`.
+
+    ``uv`` (n, 2) measured centroids and ``res`` (n, 2) residuals (projected minus
+    measured), pixel; ``used`` (n,) bool; ``xyz`` (n, 3) mm; ``photo`` (n,) photo index;
+    ``rc`` (n, 2) row and column; ``size`` the image's (width, height).
+    """
     px = {"units": "pixel"}
     mm = {"units": "mm"}
-    points = xr.Dataset(
+    return xr.Dataset(
         {
             "u": ("point", uv[:, 0], px),
             "v": ("point", uv[:, 1], px),
             "du": ("point", res[:, 0], px),
             "dv": ("point", res[:, 1], px),
             "error": ("point", np.hypot(res[:, 0], res[:, 1]), px),
-            "used": ("point", used),
+            "used": ("point", np.asarray(used, dtype=bool)),
             "x": ("point", xyz[:, 0], mm),
             "y": ("point", xyz[:, 1], mm),
             "z": ("point", xyz[:, 2], mm),
         },
         coords={
-            "photo": ("point", np.concatenate(idx)),
+            "photo": ("point", np.asarray(photo)),
             "row": ("point", rc[:, 0]),
             "col": ("point", rc[:, 1]),
         },
         attrs={"camera": name, "width": size[0], "height": size[1]},
-    )
-    return SheetCalibration(
-        name=name, camera=cam, report=report, points=points, photos=tuple(labels)
     )
 
 

@@ -8,9 +8,8 @@ detection: a :class:`~stereotriax.calibrate.SheetCalibration` for the tests of
 """
 
 import numpy as np
-import xarray as xr
 
-from stereotriax.calibrate import SheetCalibration
+from stereotriax.calibrate import SheetCalibration, _sheet_points
 from stereotriax.camera import PinholeCamera
 
 
@@ -36,21 +35,7 @@ def sheet_calibration(
     )
     res = fit.project(csv) - uv
     n = uv.shape[0]
-    px, mm = {"units": "pixel"}, {"units": "mm"}
-    points = xr.Dataset(
-        {
-            "u": ("point", uv[:, 0], px),
-            "v": ("point", uv[:, 1], px),
-            "du": ("point", res[:, 0], px),
-            "dv": ("point", res[:, 1], px),
-            "error": ("point", np.hypot(res[:, 0], res[:, 1]), px),
-            "used": ("point", np.ones(n, dtype=bool)),
-            "x": ("point", csv[:, 0], mm),
-            "y": ("point", csv[:, 1], mm),
-            "z": ("point", csv[:, 2], mm),
-        },
-        coords={"photo": ("point", np.zeros(n, int)), "row": ("point", rc[:, 0]),
-                "col": ("point", rc[:, 1])},
-        attrs={"camera": name, "width": w, "height": h},
-    )  # fmt: skip
+    points = _sheet_points(
+        uv, res, np.ones(n, bool), csv, np.zeros(n, int), rc, name=name, size=camera.size
+    )
     return SheetCalibration(name=name, camera=fit, report=report, points=points, photos=("s",))
