@@ -196,6 +196,10 @@ TEST = [
     ("miss_tolerance", "1.0", "a number > 1"),
     ("reference_frames", "1.0", "write 1, without a decimal point"),
     ("reference_frames", "0", "an integer >= 1"),
+    ("fit_cell", '"true"', "write true, without quotes"),
+    ("fit_cell", "1", "true or false"),
+    ("face_miss_ratio", '"3"', "write 3, without quotes"),
+    ("face_miss_ratio", "1.0", "a number > 1"),
 ]
 
 SPECIMEN = [
@@ -224,6 +228,12 @@ LOG = [
     ("decimal", '";"', 'one of ".", ","'),
     ("max_gap", '"600"', "without quotes"),
     ("max_gap", "0", "a number > 0 (s)"),
+    ("expand_cell", '"true"', "write true, without quotes"),
+    ("expand_cell", "1", "true or false"),
+    ("wall_modulus", '"3000"', "without quotes"),
+    ("wall_modulus", "0", "a number > 0 (MPa)"),
+    ("wall_poisson", '"0.37"', "without quotes"),
+    ("wall_poisson", "0.5", "a number > 0 and < 0.5"),
 ]
 
 LOG_COLUMNS = [("time", "5", "a non-empty string"), ("time", '""', "a non-empty string")]
@@ -235,6 +245,8 @@ LOG_UNITS = [
     ("axial_load", "1", 'one of "N", "kN", "MN"'),
     ("axial_load", '"lbf"', 'one of "N", "kN", "MN"'),
     ("axial_load", '"kn"', 'did you mean "kN"?'),
+    ("cell_temperature", "20", 'one of "degC"'),
+    ("cell_temperature", '"K"', 'one of "degC"'),
     ("deviator_stress", "1", 'one of "Pa", "kPa", "MPa", "bar", "psi"'),
     ("deviator_stress", '"atm"', 'one of "Pa", "kPa"'),
     ("cell_pressure", "true", 'one of "Pa", "kPa"'),
