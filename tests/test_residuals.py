@@ -74,12 +74,12 @@ def test_figures_refusal_and_report(cameras, known, rng, tmp_path):
     nominal, lens = cameras
     bad = sheet_calibration(lens, known, rng=rng, name="front_left")
     good = sheet_calibration(nominal, known, rng=rng, name="front_right")
-    for r in (bad, good):
-        fig = residual_figure(r)
-        assert not plot.figure_problems(fig), r.name
+    figs = [residual_figure(r) for r in (bad, good)]
+    for fig in figs:
+        assert not plot.figure_problems(fig), fig.get_suptitle()
         assert len(fig.axes) == 3  # the vectors, the radial residual, the colour bar
-    state = [f._suptitle.get_text() for f in (residual_figure(bad), residual_figure(good))]
-    assert state[0].endswith("fit distortion") and state[1].endswith("noise")
+    assert figs[0].get_suptitle().endswith("fit distortion")
+    assert figs[1].get_suptitle().endswith("noise")
     results = {"front_left": bad, "front_right": good}
     # above the threshold: the refusal points at the figure and the model
     (above,) = calibration_problems(results, rms_threshold=0.3)
