@@ -136,7 +136,7 @@ def measure(name, lab, distortion, *, scale, seed, full):
             float(np.linalg.norm(cams[n].center - truth.rig.cameras[n].center)) for n in cams
         )
         guard = _GuardLog()
-        logger = logging.getLogger("stereotriax.rig")
+        logger = logging.getLogger("stereotriax.stereo")
         logger.addHandler(guard)
         level = logger.level
         logger.setLevel(logging.INFO)
