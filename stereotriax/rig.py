@@ -297,7 +297,9 @@ class Test:
         :class:`~stereotriax.uncertainty.SystematicInputs` (the calibrations'
         covariances, the cell's, stated tolerances) as given here; False (default): no
         uncertainty, results bit for bit as without the option. The tracker then also
-        gives each position its covariance (``HybridTracker(covariance=True)``).
+        gives each position its covariance (``HybridTracker(covariance=True)``). With
+        ``fit_cell``, a refined cell's pose takes the fit's covariance in place of a
+        stated one (:func:`stereotriax.uncertainty.cell_fit_covariance`).
 
     Raises
     ------
