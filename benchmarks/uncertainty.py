@@ -358,7 +358,7 @@ def systematic_part(sc, seeds: int):
 # --- 4. cost ----------------------------------------------------------------------------
 
 
-def tracking_cost(repeats: int = 3, frames: int = 4):
+def tracking_cost(repeats: int = 3, frames: int = 6):
     """CPU time per frame and of the set-up, covariance on over off, 17.7 MP frames."""
     import importlib.util
 
@@ -379,14 +379,19 @@ def tracking_cost(repeats: int = 3, frames: int = 4):
             "area": ("target", np.full(len(base), math.pi * bt.R_DOT**2)),
         }
     )
-    times = {False: [], True: []}
+    times = {(c, part): [] for c in (False, True) for part in ("set-up", "frames", "total")}
     for _ in range(repeats):
         for cov in (False, True):
             tr = HybridTracker(progress=False, covariance=cov)
             t0 = time.process_time()
             s = tr.session(imgs[0], start)
-            s.advance(imgs[1:])
-            times[cov].append(time.process_time() - t0)
+            s.advance(imgs[1:2])  # the first frame measured: the noise's estimate, once
+            t1 = time.process_time()
+            s.advance(imgs[2:])
+            t2 = time.process_time()
+            times[cov, "set-up"].append(t1 - t0)
+            times[cov, "frames"].append((t2 - t1) / (frames - 1))
+            times[cov, "total"].append(t2 - t0)
     return {k: float(np.median(v)) for k, v in times.items()}, frames
 
 
@@ -461,10 +466,13 @@ def main(argv=None):
         )
     if "cost" not in args.skip:
         t, n = tracking_cost()
-        print(
-            f"\n## cost\ntracking 17.7 MP, {n} frames + set-up: {t[False]:.2f} s off, "
-            f"{t[True]:.2f} s on, ratio {t[True] / t[False]:.3f}"
-        )
+        print("\n## cost (CPU time, medians of 3 interleaved repeats)")
+        for part, what in (("set-up", "first frame + 1st tracked"), ("frames", "per later frame"),
+                           ("total", f"{n} frames + set-up")):  # fmt: skip
+            off, on = t[False, part], t[True, part]
+            print(
+                f"tracking 17.7 MP, {what}: {off:.3f} s off, {on:.3f} s on, ratio {on / off:.3f}"
+            )  # noqa: E501
         d = demo_cost(Path(args.demo_folder))
         print(
             f"stereotriax run of the demo project: {d[False]:.1f} s off, {d[True]:.1f} s on, "
