@@ -472,7 +472,7 @@ def main(argv=None):
             off, on = t[False, part], t[True, part]
             print(
                 f"tracking 17.7 MP, {what}: {off:.3f} s off, {on:.3f} s on, ratio {on / off:.3f}"
-            )  # noqa: E501
+            )
         d = demo_cost(Path(args.demo_folder))
         print(
             f"stereotriax run of the demo project: {d[False]:.1f} s off, {d[True]:.1f} s on, "

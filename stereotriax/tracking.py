@@ -3,8 +3,10 @@
 For every frame and target the tracker
 
 1. predicts the position from the last one and the last velocity;
-2. binarises a window around the prediction at its local mid level and takes the
-   centroid of the blob nearest the prediction (the PTV estimate, +/-0.3 px); with
+2. binarises a window around the prediction and takes the centroid of the blob nearest
+   the prediction (the PTV estimate, +/-0.3 px), each target judged against its own
+   look in frame 0: the threshold halfway between the background and the target's own
+   dot level, a blob of another size is no estimate (``_ptv_step``); with
    ``ptv="auto"`` (default) only where it can matter -- targets not measured cleanly
    in the last frame, fast movers, and on demand any target whose correlation from
    the prediction fails -- since where the prediction is good the estimate only
@@ -15,8 +17,11 @@ For every frame and target the tracker
    shape) or ``"biquadratic"`` (ZNCC at integer shifts and a 9-point quadric fit, the paper's
    method; pixel-locking bias of a few 0.01 px);
 4. checks each target's displacement against the local affine motion of its ``k``
-   nearest neighbours; mis-tracks are searched again at the neighbour-predicted
-   position and flagged ``corrected``;
+   nearest neighbours (over the last step; a target back from a prediction or a gap,
+   by where its neighbours' motion since frame 0 puts it); mis-tracks and failed
+   matches are searched again, correlated from the neighbour-predicted position
+   first, and flagged ``corrected`` (``predicted`` at that position if no consistent
+   match is found);
 5. flags whole frames that cannot be tracked (a flash washing out the dots, a dark
    frame): their targets are ``lost`` and tracking goes on from the last good frame.
 
@@ -28,14 +33,16 @@ long the series. With ``"icgn"`` the affine shape function follows the homogeneo
 stretch of each dot (started from the neighbours' displacement gradient, so that the
 warp directions a dot's template does not determine follow the surface too), and the
 reference template holds to large strain. Measured on rendered series through the cell
-at 1/4 scale, homogeneous strain with ``er = -ea/2`` in steps of 1 % or 2 %
-(``benchmarks/large_strain.py``): every target, the low-contrast coloured reference
-dots included, is measured to 15 % axial strain (tested) and every plain dot to 20 %,
-with displacement errors of 0.024 px RMS at 15 %; at 20 % three coloured dots of the
-red row are lost (the cubic ``order=3`` keeps them there). ``template="previous"``
-correlates each frame with the one before (the paper's choice): it follows any change
-of appearance, and measured every target to 20 %, but the per-step errors add up as a
-random walk (0.059 px RMS at 15 % with 1 % steps, 2.5x the reference's), so use it
+at 1/4 scale, homogeneous strain with ``er = -ea/2``, both cameras of a face
+(``benchmarks/large_strain.py``): in steps of 1 % or 2 % to 20 %, and in uneven steps
+(1 % to 5 % then 2 %; 0, 0.5, 1, 2, 3.5, 5, 7, ... 15 %), every target, the
+low-contrast coloured reference dots included, is measured in every frame (tested to
+15 %), none even needs a second search, with displacement errors of 0.023 px RMS at
+15 % and 0.032 px at 20 %; so too, to 15 %, with 3.5 mm dots (0.040 px) and with
+1 px of optical blur (0.033 px). ``template="previous"`` correlates each frame with the
+one before (the paper's choice): it follows any change of appearance, and measured
+every target too, but the per-step errors add up as a random walk (0.059 px RMS at
+15 % with 1 % steps, 2.5x the reference's; 0.035 px with the uneven steps), so use it
 only when the dots' look changes in ways an affine map cannot follow (lighting, strong
 non-affine distortion of a dot) or beyond 20 %. ``template="auto"`` keeps the
 reference template of a target until its ZNCC drops below ``zncc_threshold``, then
@@ -44,7 +51,8 @@ to (ZNCC >= 0.98 to 20 %) and equals ``"reference"``; it is the right choice for
 ``"biquadratic"`` (translation only) beyond a few per cent of strain. Jumps between
 frames larger than about half the dot pitch from a standstill (5 % steps in that
 series) defeat every policy: split such a series into chunks seeded by a detection
-(:meth:`TrackingSession.reseeded`).
+(:meth:`TrackingSession.reseeded`). The Algorithms page ("Tracking to large strain")
+has what lost coloured dots before and what the neighbour check allows.
 """
 
 from __future__ import annotations
@@ -57,10 +65,11 @@ import xarray as xr
 from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
+from stereotriax import _ptv_step
 from stereotriax import _tracking_errors as errors
 from stereotriax import subpixel as sp
 from stereotriax._frames import _Frames
-from stereotriax._neighbours import mistracks, neighbour_affine
+from stereotriax._neighbours import check_motion, neighbour_affine, search_again
 from stereotriax._validation import check_choice
 from stereotriax.errors import TrackingError
 from stereotriax.vocabulary import STATUS, annotate
@@ -81,12 +90,6 @@ TEMPLATES = ("reference", "previous", "auto")
 PTV_MODES = ("auto", "always")
 GRADIENTS = ("central", "spline")
 SUBSET_PIXELS = ("edge", "all")
-
-
-def _polarity(win):
-    """``(n, h, w) -> (n,)``: +1 where the window's centre is bright, -1 where dark."""
-    c = win[:, win.shape[1] // 2, win.shape[2] // 2]
-    return np.where(c >= 0.5 * (win.min((1, 2)) + win.max((1, 2))), 1.0, -1.0)
 
 
 def _take(ref: sp.IcgnReference, sel) -> sp.IcgnReference:
@@ -128,7 +131,7 @@ class HybridTracker:
         Where the correlation template comes from (measured in "Which template" in
         the module docstring). ``"reference"`` (default), frame 0: no accumulated
         error; with ``"icgn"`` every target, coloured ones included, stays measured
-        to 15 % axial strain (tested) and plain dots to 20 %. ``"previous"``, the
+        to 20 % axial strain at steps of 1 % or 2 % (tested to 15 %). ``"previous"``, the
         frame before: follows any change of a dot's look, at a random-walk error
         (2.5x the reference's at 15 %); for lighting changes, non-affine distortion of
         the dots, or strains beyond 20 %. ``"auto"``: the reference until a target's
@@ -605,6 +608,8 @@ class _Run:
         self.visible = np.ones(n, bool)
         #: measured cleanly (ZNCC >= zncc_threshold) in the last frame; None before it
         self.trusted: np.ndarray | None = None
+        #: where ``pos`` is the neighbours' estimate (``predicted``), not a measurement
+        self.estimated = np.zeros(n, bool)
         self.reseeded = False  # the next step follows TrackingSession.reseeded
         # templates: integer centre, sub-pixel offset, affine shape, frame taken from
         self.center = np.zeros((n, 2), np.int64)
@@ -620,13 +625,16 @@ class _Run:
         self.contrast0 = 0.0  # median max - min of the windows
         self.level0 = 0.0  # median mean grey level of the windows
         self.contrast_t0 = np.zeros(n)  # each target's own max - min
+        #: each target's own dot level and PTV blob area (pixel2) in frame 0 (_ptv_step)
+        self.level_t0: np.ndarray | None = None
+        self.area_t0: np.ndarray | None = None
         #: the random errors' state (HybridTracker(covariance=True)), else None
         self.errors = errors.ErrorState.start(n) if cfg.covariance else None
 
     def _probe_area(self, img, pos):
         half = int(min(40, (min(img.shape) - 1) // 2))
         win, org, _ = sp.extract_windows(img, np.rint(pos).astype(int), half)
-        _, area, _ = sp.ptv_centroids(win, pos - org, _polarity(win))
+        _, area, _ = sp.ptv_centroids(win, pos - org, _ptv_step.polarity(win))
         if not np.isfinite(area).any():
             raise ValueError("no target blobs found at start's u, v in frame 0")
         return area
@@ -678,7 +686,7 @@ class _Run:
         img = self.first
         half = self._window_half()
         win, _, inside = sp.extract_windows(img, np.rint(self.pos).astype(int), half)
-        self.polarity = _polarity(win)
+        self.polarity = _ptv_step.polarity(win)
         self.contrast0 = (
             np.median((win.max((1, 2)) - win.min((1, 2)))[inside]) if inside.any() else 0
         )
@@ -687,9 +695,15 @@ class _Run:
         # each target's own contrast in the windows it will be measured in: a coloured
         # dot has a fraction of a black dot's grey-level contrast, and must be judged
         # against itself, not against the frame's median
-        org, _ = sp.window_origins(img.shape, np.rint(self.pos).astype(int), self._window_half())
-        lo, hi, _ = sp.window_stats(img, org, self._window_half())
+        half = self._window_half()
+        org, _ = sp.window_origins(img.shape, np.rint(self.pos).astype(int), half)
+        lo, hi, _ = sp.window_stats(img, org, half)
         self.contrast_t0 = hi - lo
+        # ... and its own dot, as the PTV step will look for it
+        self.level_t0 = _ptv_step.own_level(img, self.pos, self.polarity, self.r_dot)
+        self.area_t0 = None  # no area check on frame 0's own blobs
+        _, found, area = _ptv_step.estimates(img, self.pos, half, np.arange(n), self)
+        self.area_t0 = np.where(found, area, np.nan)
         ok = self._template_ok() & inside
         self.visible = ok
         status = np.where(ok, _T.tracked, _T.out_of_view).astype(np.int8)
@@ -749,15 +763,7 @@ class _Run:
         do_ptv = np.ones(m, bool) if ptv is None else np.asarray(ptv, bool)
         pi = np.flatnonzero(do_ptv)
         if pi.size:
-            wp, _, _ = sp.extract_windows(img, cen[pi], half)
-            cent, _, pst = sp.ptv_centroids(
-                wp,
-                pred[pi] - org[pi],
-                self.polarity[sel[pi]],
-                min_area=0.1 * math.pi * self.r_dot**2,
-            )
-            est = cent + org[pi]
-            found = pst == sp.OK
+            est, found, _ = _ptv_step.estimates(img, pred[pi], half, sel[pi], self)
             near = found & (np.abs(est - pred[pi]).max(axis=1) <= 1.0)
             jump = ~(near | ~found)
             startp[pi[jump]] = est[jump]
@@ -891,43 +897,24 @@ class _Run:
             return flag, np.full((n, 2), np.nan), np.full(n, np.nan), np.full(n, _T.lost, np.int8)
         status = np.full(n, _T.tracked, np.int8)
         oov = ~inside | ~self.visible
-        disp = pos - self.pos
         bad = ~ok & ~oov
         if self.nbr is not None and not reseeded:
-            # compare motion per frame: targets may have missed different frames
-            out, rpred, valid = mistracks(
-                self.pos, disp / gap, ok & ~oov, self.nbr, cfg.mistrack_tol / gap[:, 0]
-            )
-            dpred = rpred * gap
+            last = (self.visible & ~self.estimated, self.pos0, self.pos, gap[:, 0])
+            out, dpred, valid, tol, late = check_motion(last, pos, ok & ~oov, self.nbr, cfg)
             bad |= out
+            # a target back from a prediction or a gap, with no fresh neighbour to say
+            # where it is, is not taken on its own word: lost, until one can
+            unconfirmed = ok & ~oov & late & ~valid
+            status[unconfirmed], pos[unconfirmed], zncc[unconfirmed] = _T.lost, np.nan, np.nan
         else:
-            dpred = np.full((n, 2), np.nan)
-            valid = np.zeros(n, bool)
+            dpred, tol = np.full((n, 2), np.nan), np.full(n, cfg.mistrack_tol)
+            valid, late = np.zeros(n, bool), np.zeros(n, bool)
         retry = np.flatnonzero(bad)
         if retry.size:
-            guess = np.where(valid[retry, None], self.pos[retry] + dpred[retry], pred[retry])
-            p2, z2, ok2, _, a2, _, _ = self._measure(img, guess, retry)
-            d2 = p2 - self.pos[retry]
-            consistent = ~valid[retry] | (
-                np.linalg.norm(d2 - dpred[retry], axis=1) <= cfg.mistrack_tol
+            out = (pos, zncc, aff, status)
+            search_again(
+                self._measure, img, t, self.pos, retry, pred, (dpred, valid, tol, late), out
             )
-            good2 = ok2 & consistent
-            fixed = retry[good2]
-            pos[fixed], zncc[fixed], aff[fixed] = p2[good2], z2[good2], a2[good2]
-            status[fixed] = _T.corrected
-            failed = retry[~good2]
-            predicted = failed[valid[failed]]
-            status[predicted] = _T.predicted
-            pos[predicted] = self.pos[predicted] + dpred[predicted]
-            zncc[predicted] = np.nan
-            lost = failed[~valid[failed]]
-            status[lost] = _T.lost
-            pos[lost] = np.nan
-            zncc[lost] = np.nan
-            if fixed.size or failed.size:
-                log.info(
-                    "frame %d: %d targets re-searched, %d corrected", t, retry.size, fixed.size
-                )
         status[oov] = _T.out_of_view
         pos[oov] = np.nan
         zncc[oov] = np.nan
@@ -941,6 +928,7 @@ class _Run:
         self.affine[measured] = aff[measured]
         self.trusted = measured & (zncc >= cfg.zncc_threshold)
         pred_only = status == _T.predicted
+        self.estimated[measured], self.estimated[pred_only] = False, True
         self.pos[pred_only] = pos[pred_only]
         self.vel[pred_only] = dpred[pred_only] / gap1[pred_only, None]
         self.t_last[pred_only] = t
