@@ -200,18 +200,26 @@ perspective_correction = true    # dots' image centroids corrected for perspecti
 
 [calibration.sheet]
 csv = "sheet{sfx}/sheet.csv"          # written by `stereotriax sheet` with the printed sheet
-# fit = "radius"                 # fit the wrap radius with the cameras (a catalogue radius)
+fit = "radius"                   # the cell's radius is a catalogue value: fit the wrap radius
 # scale = 1.0                    # the print's scale: its scale bar measured over printed
 {blocks}"""
 
 
-def specimen_and_log_sections() -> str:
+def specimen_and_log_sections(*, water_column: bool = False, expand_cell: bool = False) -> str:
     """The ``[specimen]`` and ``[log]`` tables of the demo's ``test.toml``.
 
     Written into ``test.toml`` when :data:`WRITE_SPECIMEN_AND_LOG` is on: with them
     ``stereotriax run`` goes to the global strains and the stiffness by itself.
+    ``water_column``: the log has the cell water's temperature (``water_C``), mapped to
+    ``cell_temperature`` (the water's index per photo); ``expand_cell``: the wall's
+    radii per photo from the logged cell pressure (acrylic's modulus, Lame).
     """
-    cols = "\n".join(f'{k} = "{v}"' for k, v in LOG_COLUMNS.items())
+    columns = {**LOG_COLUMNS, **({"cell_temperature": "water_C"} if water_column else {})}
+    cols = "\n".join(f'{k} = "{v}"' for k, v in columns.items())
+    expand = (
+        "expand_cell = true              # the wall's radii at each photo's cell pressure\n"
+        if expand_cell else ""
+    )  # fmt: skip
     return f"""
 [specimen]
 height = {NOMINAL_SPECIMEN["height"]:g}          # H0, mm (initial height)
@@ -221,7 +229,7 @@ dot_diameter = 2.5             # mm, the membrane's printed dots
 [log]                          # the loading frame's test log
 path = "log.csv"
 time_offset = 0.0              # s added to the log's clock to put it on the photos'
-[log.columns]                  # our name -> the CSV's column
+{expand}[log.columns]                  # our name -> the CSV's column
 {cols}
 """
 
@@ -247,8 +255,9 @@ images = "photos/{c}"
 
 
 def _test_toml(
-    n_stationary: int, *, faces=None, layout: str = "square", specimen_and_log: bool | None = None
-) -> str:
+    n_stationary: int, *, faces=None, layout: str = "square", specimen_and_log: bool | None = None,
+    water_column: bool = False, expand_cell: bool = False,
+) -> str:  # fmt: skip
     R, r = NOMINAL_CELL["outer_radius"], NOMINAL_CELL["inner_radius"]
     faces = faces or {"front": ("front_left", "front_right")}
     stationary = (
@@ -277,7 +286,7 @@ chunk = 25
 """
     text += _face_tables(faces, R, r)
     if WRITE_SPECIMEN_AND_LOG if specimen_and_log is None else specimen_and_log:
-        text += specimen_and_log_sections()
+        text += specimen_and_log_sections(water_column=water_column, expand_cell=expand_cell)
     return text
 
 
@@ -495,7 +504,14 @@ def write_test(
         water = water + log_rng.normal(0.0, laboratory.thermometer_noise, water.shape)
     _write_log(out / "log.csv", stage, t_log, delay, DEFAULT_START, water)
     faces = {f.name: f.camera_names for f in rig.faces}
-    (out / "test.toml").write_text(_test_toml(n_stationary, faces=faces, layout=layout))
+    # what the lab's user types: the thermometer's column, and the wall's expansion when
+    # the cell is not rigid (every real one: the ideal laboratory's is)
+    flex = laboratory is not None and laboratory.wall_modulus is not None
+    text = _test_toml(
+        n_stationary, faces=faces, layout=layout, water_column=water is not None,
+        expand_cell=flex,
+    )  # fmt: skip
+    (out / "test.toml").write_text(text)
     return out / "test.toml"
 
 

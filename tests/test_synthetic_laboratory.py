@@ -234,7 +234,12 @@ def test_typical_project_writes_only_the_nominal_configuration(typical_project):
     out, truth, settings = typical_project
     text = (out / "test.toml").read_text()
     faces = {"front": ("front_left", "front_right")}
-    assert text == demo._test_toml(settings.n_stationary, faces=faces)  # the ideal one's
+    # the ideal one's, with the log's thermometer column and the wall's expansion typed
+    typed = demo._test_toml(
+        settings.n_stationary, faces=faces, water_column=True, expand_cell=True
+    )
+    assert text == typed
+    assert 'cell_temperature = "water_C"' in text and "expand_cell = true" in text
     cfg = io.read_config(out / "test.toml")
     assert cfg["faces"][0]["cell"] == {"outer_radius": 133.0, "inner_radius": 115.0}
     cal = io.read_config(out / "calibrate.toml")
