@@ -156,42 +156,72 @@ def _degradation(stiffness: xr.Dataset, q, bins_per_decade: int) -> xr.Dataset |
     return annotate(out)
 
 
+def check_analysis(height, diameter, reference, reference_frames, n: int) -> int:
+    """Check the arguments of an analysis of ``n`` frames; return ``reference`` as an int."""
+    for name, value in (("height", height), ("diameter", diameter)):
+        if value is not None and not (np.isfinite(float(value)) and float(value) > 0):
+            raise ValueError(f"{name} must be a positive length in mm; got {value!r}")
+    if isinstance(reference, bool) or not (0 <= int(reference) < n):
+        raise ValueError(f"reference must be a time index in [0, {n}); got {reference!r}")
+    triaxial._reference_window(int(reference), reference_frames, n)
+    return int(reference)
+
+
+def frame_reductions(points, strains, axial, height, diameter, mid_height):
+    """The analysis frame by frame: regression strains over ``H0`` and face averages.
+
+    Each frame's values depend on that frame and the first (the reference of the
+    points) only, so a series that grows can reduce only its new frames (with the first
+    frame in front) and append them. Returns ``(axial, average)``.
+    """
+    if height is not None:
+        axial = regression_strains(points, height=height, mid_height=mid_height)
+    average = _face_averages(strains, axial)
+    for name, value in (("H0", height), ("D0", diameter)):
+        if value is not None:
+            average.attrs[name] = float(value)
+    return axial, average
+
+
+def series_analysis(
+    average, time, test_log, height, diameter, reference, bpd, max_gap, reference_frames=1
+) -> dict:
+    """The analysis of the whole series from its face averages over ``time``.
+
+    The global strains (the log aligned to ``time``, the photos' time coordinate), the
+    stiffness and the degradation curve: ``{"global_strains", "stiffness",
+    "degradation"}``, as :func:`analyse` fills them.
+    """
+    gs = q = None
+    if test_log is not None:
+        gs, q = _global(test_log, time, height, diameter, reference, max_gap)
+    stiffness = _stiffness(average, gs, q, reference, int(reference_frames))
+    for name, value in (("H0", height), ("D0", diameter)):
+        if value is not None:
+            stiffness.attrs[name] = float(value)
+    return {
+        "global_strains": gs,
+        "stiffness": stiffness,
+        "degradation": _degradation(stiffness, q, int(bpd)),
+    }
+
+
 def analyse(
     m, test_log, height, diameter, mid_height, reference, bpd, max_gap, reference_frames=1
 ) -> dict:
     """The analysis of a :class:`~stereotriax.rig.Measurement` ``m``: the fields it fills.
 
-    The arguments are those of :meth:`~stereotriax.rig.Measurement.analyse`, in its order.
+    The arguments are those of :meth:`~stereotriax.rig.Measurement.analyse`, in its order:
+    :func:`frame_reductions`, then :func:`series_analysis`.
     """
-    for name, value in (("height", height), ("diameter", diameter)):
-        if value is not None and not (np.isfinite(float(value)) and float(value) > 0):
-            raise ValueError(f"{name} must be a positive length in mm; got {value!r}")
-    if isinstance(reference, bool) or not (0 <= int(reference) < m.points.sizes["time"]):
-        raise ValueError(
-            f"reference must be a time index in [0, {m.points.sizes['time']}); got {reference!r}"
-        )
-    reference = int(reference)
-    triaxial._reference_window(reference, reference_frames, m.points.sizes["time"])
-    axial = m.axial
-    if height is not None:
-        axial = regression_strains(m.points, height=height, mid_height=mid_height)
-    average = _face_averages(m.strains, axial)
-    gs = q = None
-    if test_log is not None:
-        gs, q = _global(test_log, m.points["time"], height, diameter, reference, max_gap)
-    stiffness = _stiffness(average, gs, q, reference, int(reference_frames))
-    for ds in (stiffness, average):
-        if height is not None:
-            ds.attrs["H0"] = float(height)
-        if diameter is not None:
-            ds.attrs["D0"] = float(diameter)
-    return {
-        "axial": axial,
-        "average": average,
-        "global_strains": gs,
-        "stiffness": stiffness,
-        "degradation": _degradation(stiffness, q, int(bpd)),
-    }
+    n = m.points.sizes["time"]
+    reference = check_analysis(height, diameter, reference, reference_frames, n)
+    axial, average = frame_reductions(m.points, m.strains, m.axial, height, diameter, mid_height)
+    series = series_analysis(
+        average, m.points["time"], test_log, height, diameter, reference, bpd, max_gap,
+        reference_frames,
+    )  # fmt: skip
+    return {"axial": axial, "average": average, **series}
 
 
 @dataclass(frozen=True)
@@ -331,27 +361,65 @@ class Measurement:
             ),
         )  # fmt: skip
 
+    def _parts(self):
+        """``(group, Dataset)`` of everything written: the points at the root first."""
+        yield "", self.points
+        for name in self._GROUPS:
+            ds = getattr(self, name)
+            if ds is not None:
+                yield name, ds
+        for cam, ds in self.tracks.items():
+            yield f"tracks/{cam}", ds
+
     def to_netcdf(self, path) -> Path:
         """Write everything to one netCDF file (groups), atomically."""
         path = Path(path)
         with io.atomic_path(path) as tmp:
-            self.points.to_netcdf(tmp, engine="h5netcdf", mode="w")
-            for name in self._GROUPS:
-                ds = getattr(self, name)
-                if ds is not None:
-                    ds.to_netcdf(tmp, engine="h5netcdf", mode="a", group=name)
-            for cam, ds in self.tracks.items():
-                ds.to_netcdf(tmp, engine="h5netcdf", mode="a", group=f"tracks/{cam}")
+            for group, ds in self._parts():
+                mode = "a" if group else "w"
+                ds.to_netcdf(tmp, engine="h5netcdf", mode=mode, group=group or None)
         return path
 
-    @classmethod
-    def open(cls, path) -> Measurement:
-        """Read a file written by :meth:`to_netcdf`."""
-        import h5py
+    def to_zarr(self, path) -> Path:
+        """Write everything to one Zarr store (format 2, the groups of :meth:`to_netcdf`).
 
+        Written atomically (a new store renamed over the old one), its metadata
+        consolidated. ``stereotriax watch`` grows such a store frame set by frame set.
+        """
+        import zarr
+
+        path = Path(path)
+        with io.atomic_path(path) as tmp:
+            for group, ds in self._parts():
+                mode = "a" if group else "w"
+                ds.to_zarr(tmp, group=group or None, mode=mode, consolidated=False, zarr_format=2)
+            zarr.consolidate_metadata(str(tmp))
+        return path
+
+    def write(self, path) -> Path:
+        """Write everything to ``path``: a Zarr store if it ends in ``.zarr``, else netCDF."""
+        path = Path(path)
+        return self.to_zarr(path) if path.suffix == ".zarr" else self.to_netcdf(path)
+
+    @classmethod
+    def open(cls, path, *, lazy: bool = False) -> Measurement:
+        """Read a file written by :meth:`to_netcdf` or a store written by :meth:`to_zarr`.
+
+        Parameters
+        ----------
+        path
+            A netCDF file, or a Zarr store (a folder; also one that ``stereotriax watch``
+            is growing: read as of its last commit).
+        lazy
+            Zarr only: leave ``points``, ``strains`` and ``tracks`` on disk, read when
+            their values are used (the other groups, over ``time`` only, are read now).
+        """
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"results file {str(path)!r} does not exist")
+        if path.is_dir():
+            return cls._open_zarr(path, lazy)
+        import h5py
 
         def load(group=None):
             with xr.open_dataset(path, engine="h5netcdf", group=group) as ds:
@@ -369,6 +437,41 @@ class Measurement:
         parts = {name: load(name) if name in groups else None for name in cls._GROUPS}
         tracks = {cam: load(f"tracks/{cam}") for cam in cams}
         return cls(points=load(), tracks=tracks, **parts)
+
+    @classmethod
+    def _open_zarr(cls, path: Path, lazy: bool) -> Measurement:
+        """A Zarr store as of its last commit (read again if it changed while read)."""
+        import time as _time
+
+        import zarr
+
+        io._check_zarr_codecs(path)
+        big = ("", "strains") if lazy else ()
+        error = None
+        for attempt in range(4):  # a group rewritten while read: read the commit again
+            try:
+                root = zarr.open_consolidated(str(path), mode="r")
+                groups = set(root.group_keys())
+                cams = sorted(root["tracks"].group_keys()) if "tracks" in groups else []
+
+                def load(group, keep=False):
+                    ds = xr.open_zarr(path, group=group or None, consolidated=True, chunks=None)
+                    return ds if keep else ds.load()
+
+                parts = {n: load(n, n in big) if n in groups else None for n in cls._GROUPS}
+                tracks = {c: load(f"tracks/{c}", lazy) for c in cams}
+                m = cls(points=load("", lazy), tracks=tracks, **parts)
+                lengths = {d.sizes["time"] for _, d in m._parts() if "time" in d.dims}
+                if len(lengths) <= 1:
+                    return m
+                error = ValueError(f"its groups hold {sorted(lengths)} frames")
+            except (KeyError, ValueError, OSError) as exc:
+                error = exc
+            _time.sleep(0.05 * (attempt + 1))
+        raise ResultsReadError(
+            f"cannot read results store {str(path)!r} ({error}); it is corrupt or not "
+            "written by stereotriax"
+        ) from error
 
 
 Measurement.__module__ = "stereotriax.rig"  # documented and imported there

@@ -18,6 +18,7 @@ matplotlib is imported only here, with the non-interactive Agg backend.
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -79,7 +80,9 @@ def write_report(
     Returns
     -------
     list of pathlib.Path
-        The figures written.
+        The figures written, each atomically (drawn to a temporary file, then renamed
+        over the old one): a reader, or ``stereotriax watch`` refreshing the report,
+        never leaves half a PNG.
     """
     folder = Path(folder)
     figures = report_figures(m, frames=frames, radius=radius)
@@ -87,7 +90,12 @@ def write_report(
     written = []
     for name, fig in figures.items():
         path = folder / f"{name}.png"
-        fig.savefig(path, dpi=dpi)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+        try:  # a reader never opens half a PNG
+            fig.savefig(tmp, dpi=dpi, format="png")
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
         written.append(path)
     log.info("report: %d figure(s) in %s", len(written), folder)
     return written
