@@ -907,8 +907,18 @@ class Test:
         """
         if self.dot_diameter is None:
             return uv
-        from stereotriax.eccentricity import correct_first_frame
+        from stereotriax.eccentricity import correct_first_frame, correct_pixels
 
+        # the offsets depend on frame 0 alone: a series measured frame set by frame set
+        # (stereotriax watch) computes them once per face
+        rc = [labels.get_level_values(i).to_numpy(np.int64).tobytes() for i in (0, 1)]
+        key = (np.ascontiguousarray(uv[:, 0]).tobytes(), *rc)
+        memo = self.__dict__.setdefault("_eccentricity", {})
+        if memo.get(face.name, (None,))[0] == key:
+            offsets = memo[face.name][1]
+            return np.stack(
+                [correct_pixels(u, o, oblique="keep") for u, o in zip(uv, offsets, strict=True)]
+            )
         out, offsets, used = correct_first_frame(
             list(face.cameras.values()),
             uv,
@@ -918,6 +928,7 @@ class Test:
             axis="cell" if self.axis == "cell" else "fitted",
             refine=self.refine,
         )
+        memo[face.name] = (key, offsets)
         for name, off in zip(face.cameras, offsets, strict=True):
             size = np.linalg.norm(off.offset, axis=-1)
             log.info(
