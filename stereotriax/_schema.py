@@ -279,7 +279,8 @@ def photo_times_table() -> Table:
              doc="\"index\" with a pattern: the frame number of the photo taken at start."),
         _num("tolerance", low=0.0, low_open=True, unit="s",
              doc="Largest time difference between the photos of one frame when the "
-             "cameras' photos are matched by time; default half the median interval."),
+             "cameras' photos are matched by time; default half the smallest interval between "
+             "two photos of a camera."),
     )  # fmt: skip
     doc = (
         "When each photo was taken, for every camera of the test (one clock: frames are "

@@ -126,6 +126,8 @@ __all__ = [
     "RunConfig",
     "check_keys",
     "load_config",
+    "log_dataset",
+    "log_rows",
     "read_log",
     "reference",
     "report_folder",
@@ -161,6 +163,9 @@ class RunConfig:
     report_frames: tuple | None = None
     reference_frames: int = 1  # photos at rest averaged for the stage start
     tolerance: float | None = None  # s: [photo_times] tolerance for matching cameras
+    # camera name -> {"images": folder, "clock_offset": s}, and the [photo_times] source
+    cameras: dict = dataclasses.field(default_factory=dict)
+    photo_times: object = None  # io.PhotoTimes, or None for EXIF
 
 
 def _log_table(table: dict | None, root: Path) -> dict | None:
@@ -209,13 +214,37 @@ def read_log(spec: dict, photo_start=None):
     """
     import pandas as pd
 
-    from stereotriax.triaxial import LOG_COLUMNS, read_test_log
-
     path = spec["path"]
     try:
         frame = pd.read_csv(path, sep=spec["separator"], decimal=spec["decimal"])
     except (OSError, ValueError) as exc:
         raise ConfigurationError(f"[log].path: cannot read {str(path)!r} as CSV: {exc}") from exc
+    return log_dataset(log_rows(frame, spec, photo_start), spec)
+
+
+def log_rows(frame, spec: dict, photo_start=None):
+    """Rows of the test log, as read from its CSV, in the library's units and clock.
+
+    Each row on its own: the time in seconds on the photos' elapsed clock (plus
+    ``time_offset``), every mapped quantity converted and negated as ``[log]`` says. A
+    log that grows can be converted part by part, and the parts put together with
+    :func:`log_dataset` give what :func:`read_log` gives for the whole file.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        Rows of the CSV (its header's columns).
+    spec, photo_start
+        As :func:`read_log`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``time`` (s) and the mapped quantities.
+    """
+    import pandas as pd
+
+    path = spec["path"]
     cols = spec["columns"]
     missing = {k: c for k, c in cols.items() if c not in frame.columns}
     if missing:
@@ -262,18 +291,23 @@ def read_log(spec: dict, photo_start=None):
                 ) from exc
             v = v * LOG_UNITS[name][units.get(name, LOG_DEFAULT_UNITS[name])]
             data[name] = -v if name in spec["negate"] else v
-    df = pd.DataFrame(data)
-    mapping = {k: (k if k in df else None) for k in LOG_COLUMNS}
-    try:
-        ds = read_test_log(df, columns=mapping)
-    except ValueError as exc:
-        raise ConfigurationError(f"[log] {str(path)!r}: {exc}") from exc
-    if "deviator_stress" in df:
-        ds["deviator_stress"] = ("time", df["deviator_stress"].to_numpy())
+    return pd.DataFrame(data)
+
+
+def log_dataset(rows, spec: dict):
+    """The test log from its converted rows (:func:`log_rows`), as :func:`read_log` returns it."""
+    from stereotriax.triaxial import LOG_COLUMNS, read_test_log
     from stereotriax.vocabulary import annotate
 
+    mapping = {k: (k if k in rows else None) for k in LOG_COLUMNS}
+    try:
+        ds = read_test_log(rows, columns=mapping)
+    except ValueError as exc:
+        raise ConfigurationError(f"[log] {str(spec['path'])!r}: {exc}") from exc
+    if "deviator_stress" in rows:
+        ds["deviator_stress"] = ("time", rows["deviator_stress"].to_numpy())
     ds = annotate(ds)
-    ds.attrs["source"] = str(path)
+    ds.attrs["source"] = str(spec["path"])
     return ds
 
 
@@ -322,8 +356,12 @@ def _photo_times(table: dict | None, root: Path):
     return build(io.PhotoTimes, opts, "[photo_times]"), tolerance
 
 
-def _face(f: dict, where: str, root: Path, series: dict, times):
-    """One checked ``[[faces]]`` table as a Face; its photo series go into ``series``."""
+def _face(f: dict, where: str, root: Path, series: dict | None, times, folders: dict):
+    """One checked ``[[faces]]`` table as a Face.
+
+    Each camera's folder and clock offset go into ``folders``, its photo series into
+    ``series`` (None: the photos are not listed).
+    """
     from stereotriax.refraction import RefractiveCell
     from stereotriax.rig import Face
 
@@ -349,6 +387,9 @@ def _face(f: dict, where: str, root: Path, series: dict, times):
                 cw, calib.name, cname, _default_rms(),
             )  # fmt: skip
         folder = root / c["images"]
+        folders[cname] = {"images": folder, "clock_offset": c["clock_offset"]}
+        if series is None:
+            continue
         try:
             series[cname] = io.ImageSeries.from_folder(
                 folder, camera=cname, clock_offset=c["clock_offset"], times=times
@@ -360,11 +401,20 @@ def _face(f: dict, where: str, root: Path, series: dict, times):
     return build(Face, {"name": f["name"], "cameras": chosen, "cell": cell, "rms_px": rms}, where)
 
 
-def load_config(path) -> RunConfig:
+def load_config(path, *, photos: bool = True) -> RunConfig:
     """Read and check a run configuration; every error names the file and the key.
 
     Every value of every table is checked for type and range before anything is built
     (the keys: docs/configuration.md, :func:`reference`).
+
+    Parameters
+    ----------
+    path
+        The TOML file.
+    photos
+        List and time every camera's photos (``RunConfig.series``). False: leave them
+        (``series`` is empty; ``cameras`` names each folder), for a test whose photos
+        have yet to arrive (``stereotriax watch``).
 
     Raises
     ------
@@ -375,10 +425,10 @@ def load_config(path) -> RunConfig:
     """
     path = Path(path)
     with in_file(path):
-        return _load_config(path)
+        return _load_config(path, photos)
 
 
-def _load_config(path: Path) -> RunConfig:
+def _load_config(path: Path, photos: bool = True) -> RunConfig:
     from stereotriax.rig import Test
     from stereotriax.targets import TargetGrid
     from stereotriax.tracking import HybridTracker
@@ -401,9 +451,9 @@ def _load_config(path: Path) -> RunConfig:
     times, tolerance = _photo_times(cfg.get("photo_times"), root)
     if not cfg["faces"]:
         raise ConfigurationError("the configuration needs at least one [[faces]] entry")
-    faces, series = [], {}
+    faces, series, folders = [], {}, {}
     for i, f in enumerate(cfg["faces"]):
-        faces.append(_face(f, f"faces[{i}]", root, series, times))
+        faces.append(_face(f, f"faces[{i}]", root, series if photos else None, times, folders))
     kw = {"grid": grid, "tracker": tracker, "dot_diameter": specimen.get("dot_diameter")}
     test = build(functools.partial(Test, faces), {**kw, **test_opts}, "[test]")
     return RunConfig(
@@ -418,6 +468,8 @@ def _load_config(path: Path) -> RunConfig:
         report_frames=frames,
         reference_frames=reference_frames,
         tolerance=tolerance,
+        cameras=folders,
+        photo_times=times,
     )
 
 
@@ -431,7 +483,7 @@ def _frame_times(series: dict, tolerance: float | None = None) -> np.ndarray:
     """Common frame times (s from the first frame) after each camera's clock offset.
 
     Every camera has one photo per frame, each with a time; a camera whose photos lie
-    farther from the first camera's than ``tolerance`` (default half the median frame
+    farther from the first camera's than ``tolerance`` (default half the smallest frame
     interval) is refused, naming its clock offset.
     """
     lengths = {c: len(s) for c, s in series.items()}
@@ -444,7 +496,7 @@ def _frame_times(series: dict, tolerance: float | None = None) -> np.ndarray:
     first = next(iter(times.values()))
     t0 = first[0]
     ref = (first - t0) / np.timedelta64(1, "s")
-    step = float(np.median(np.diff(ref))) if ref.size > 1 else np.inf
+    step = float(np.min(np.diff(ref))) if ref.size > 1 else np.inf
     limit = 0.5 * step if tolerance is None else tolerance
     for c, t in times.items():
         if t.dtype != first.dtype:
@@ -466,8 +518,11 @@ def _matched(series: dict, tolerance: float | None):
 
     Photos missing from one camera, or without a time, are matched by time
     (:func:`io.align_series`), so that camera gets a flagged gap instead of every later
-    frame shifted by one. The first date-time is NaT when the photos' times are
-    elapsed seconds (``[photo_times]`` of seconds).
+    frame shifted by one. A frame's time is its photo of the first camera, or the
+    earliest of its photos where the first camera has none: the same whether or not a
+    camera missed a photo, so that the times of a growing series (its checkpoint) stay
+    those it was measured with when a later photo is missed. The first date-time is
+    NaT when the photos' times are elapsed seconds (``[photo_times]`` of seconds).
     """
     lengths = {c: len(s) for c, s in series.items()}
     untimed = any(np.isnat(s.times).any() for s in series.values())
@@ -477,6 +532,9 @@ def _matched(series: dict, tolerance: float | None):
         except StereotriaxError as exc:
             raise ConfigurationError(f"the cameras' photos cannot be matched: {exc}") from exc
         log.warning("cameras have %s images: matched by time into %d frames", lengths, len(stamps))
+        lead = next(iter(series.values()))
+        own = lead.times  # the first camera's photos, NaT where it has none
+        stamps = np.where(np.isnat(own), stamps, own)
         first = stamps[0]
         times = (stamps - stamps[0]) / np.timedelta64(1, "s")
     else:
@@ -568,7 +626,7 @@ def run_config(
         m.points.attrs["dot_diameter_mm"] = spec["dot_diameter"]
     if not np.isnat(photo_start):  # time 0 of the results on the photos' own clock
         m.points.attrs["photo_start"] = str(photo_start)
-    out = m.to_netcdf(rc.output)
+    out = m.write(rc.output)  # a Zarr store for .zarr, else netCDF
     if rc.report is not None:
         from stereotriax.report import write_report
 

@@ -658,7 +658,9 @@ def align_series(
         (date-times, or elapsed seconds).
     tolerance
         Largest time difference, s, between photos of one frame; default half the
-        median frame interval.
+        smallest interval between two photos of one camera (two photos of a camera are
+        never one frame; a test whose photos grow sparser, 10 s at rest and 15 min
+        later, keeps its first frames apart).
 
     Returns
     -------
@@ -695,7 +697,8 @@ def align_series(
     if tolerance is None:
         steps = np.concatenate([np.diff(t[~np.isnat(t)]) for t in stamps.values()])
         steps = steps / np.timedelta64(1, "s")
-        tolerance = 0.5 * float(np.median(steps)) if steps.size else 0.0
+        steps = steps[steps > 0]
+        tolerance = 0.5 * float(np.min(steps)) if steps.size else 0.0
     tol = np.timedelta64(round(tolerance * 1e9), "ns")
     # frames: clusters of photo times closer than the tolerance
     starts = [allt[0]]
