@@ -1,4 +1,4 @@
-"""Command line: ``stereotriax demo``, ``stereotriax run CONFIG.toml``, ``stereotriax export``.
+"""Command line: ``stereotriax demo``, ``run CONFIG.toml``, ``watch CONFIG.toml``, ``export``.
 
 ``-v``/``--verbose`` (log progress) is accepted before or after the sub-command:
 ``stereotriax -v run test.toml`` and ``stereotriax run test.toml -v`` are the same.
@@ -106,6 +106,41 @@ def _run(args) -> int:
     return 0
 
 
+def _watch(args) -> int:
+    import signal
+
+    from stereotriax.watch import FrameSet, Watcher
+
+    interval = None if args.no_report_refresh else args.report_interval
+    watcher = Watcher(
+        args.config, poll=args.poll, timeout=args.timeout, idle=args.idle,
+        restart=args.restart, report_interval=interval,
+    )  # fmt: skip
+    cams = ", ".join(c.name for c in watcher.cameras)
+    print(
+        f"stereotriax watch {args.config}: cameras {cams}, every {args.poll:g} s; results "
+        f"appended to {watcher.store}; Ctrl-C stops (run it again to go on)",
+        flush=True,
+    )
+    print(f"{'frame':>6s}  {'time':>12s}  local axial strain, q, E_sec, targets not measured")
+
+    def stop(signum, frame):  # the first Ctrl-C ends the watch cleanly; a second aborts
+        watcher.stop()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    n = 0
+    try:
+        for event in watcher:
+            print(event.line, flush=True)
+            n += isinstance(event, FrameSet)
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    print(f"stopped: {watcher.n} frame set(s) in {watcher.store} ({n} measured now)")
+    return 0
+
+
 def _sheet(args) -> int:
     import math
 
@@ -189,6 +224,34 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _verbose(run)
     run.set_defaults(func=_run)
+
+    watch = sub.add_parser(
+        "watch", help="follow a running test: measure each frame set as its photos arrive"
+    )
+    watch.add_argument("config", help="configuration file (TOML), as for run")
+    watch.add_argument("--poll", type=float, default=0.5, help="seconds between polls (0.5)")
+    watch.add_argument(
+        "--timeout", type=float, default=60.0,
+        help="seconds a frame set waits for a camera before it is reported (60)",
+    )  # fmt: skip
+    watch.add_argument(
+        "--idle", type=float, default=None,
+        help="stop once no photo has arrived for this many seconds (default: never)",
+    )  # fmt: skip
+    watch.add_argument(
+        "--report-interval", type=float, default=60.0,
+        help="seconds between refreshes of the report figures (60)",
+    )  # fmt: skip
+    watch.add_argument(
+        "--no-report-refresh", action="store_true",
+        help="draw the report figures only when the watch ends",
+    )  # fmt: skip
+    watch.add_argument(
+        "--restart", action="store_true",
+        help="clear the checkpoint and the results store and measure afresh",
+    )  # fmt: skip
+    _verbose(watch)
+    watch.set_defaults(func=_watch)
 
     sheet = sub.add_parser(
         "sheet", help="write a printable calibration sheet (PDF, SVG) and its dots (CSV)"
