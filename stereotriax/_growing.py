@@ -160,6 +160,8 @@ class GrowingSeries:
         self.average = None
         self.series: dict = {}
         self._log = None
+        self._faces = None  # the faces through their cells refined from frame 0
+        self._cell = None  # Measurement.cell
 
     # -- starting ----------------------------------------------------------------------
 
@@ -200,7 +202,8 @@ class GrowingSeries:
                 "another [output] path"
             )
         first = {c: [known[0].photos[c]] for c in self.cameras}
-        starts = self.test._detect_first(first, None, self.ck)
+        # the cells refined from frame 0 and the stereo guard, as Test.measure does
+        starts, self._faces, self._cell = self.test._detect_first(first, None, None, self.ck)
         done = {c: _finished(ch) for c, ch in chunks.items()}
         self.n = min([int(state.get("frames", 0)), *done.values()])
         for c in self.cameras:
@@ -257,7 +260,7 @@ class GrowingSeries:
         return self._finish_frame(fs, rows, points)
 
     def _points(self, tracks: dict, times) -> xr.Dataset:
-        points = self.test._points(tracks, np.asarray(times, float))
+        points = self.test._points(tracks, np.asarray(times, float), self._faces)
         points.attrs.update(self.attrs)
         return points
 
@@ -280,6 +283,8 @@ class GrowingSeries:
         if first:
             for group, ds in parts.items():
                 self.store.write_group(group, ds, time_chunk=TIME_CHUNK)
+            if self._cell is not None:  # the cells refined from frame 0 (over face)
+                self.store.write_group("cell", self._cell)
             self.average = parts["average"]
         else:
             for group, ds in parts.items():

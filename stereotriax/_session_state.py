@@ -59,6 +59,7 @@ _RUN_ARRAYS = {
     "t_template": ("i8", ("n",)),
     "polarity": ("f8", ("n",)),
     "contrast_t0": ("f8", ("n",)),
+    "estimated": ("?", ("n",)),
 }
 # ... the arrays that are None in some states (before the first step, or by method)
 _RUN_OPTIONAL = {
@@ -67,6 +68,8 @@ _RUN_OPTIONAL = {
     "ext": ("f8", ("n",)),
     "tmpl": ("f8", ("n", "t", "t")),
     "tmpl_ok": ("?", ("n",)),
+    "level_t0": ("f8", ("n",)),
+    "area_t0": ("f8", ("n",)),
 }
 # the reference subsets of method "icgn" (subpixel.IcgnReference), stored as "ref.<field>"
 _REF = {

@@ -512,7 +512,9 @@ class Watcher:
     ------
     ConfigurationError
         A configuration ``stereotriax run`` refuses, ``[test] split = "time"`` (a series
-        that arrives frame set by frame set is tracked camera by camera), or no zarr.
+        that arrives frame set by frame set is tracked camera by camera), the cell's
+        state per photo from the log (``[log] expand_cell``, ``[log.columns]
+        cell_temperature``: triangulated over the whole series at once), or no zarr.
 
     Examples
     --------
@@ -550,6 +552,16 @@ class Watcher:
                 f"{self.config}: [test] split = {rc.test.split!r}: watch tracks each camera "
                 "as one continuous session, frame set by frame set; remove the key (or set "
                 'split = "cameras") to watch this test'
+            )
+        if rc.log is not None and (
+            rc.log["expand_cell"] or "cell_temperature" in rc.log["columns"]
+        ):
+            key = "expand_cell" if rc.log["expand_cell"] else "columns.cell_temperature"
+            raise ConfigurationError(
+                f"{self.config}: [log].{key}: the cell's state per photo (water index, wall "
+                "radii) is triangulated over the whole series at once, which watch does not "
+                "do frame set by frame set; remove the key to watch this test (and measure it "
+                "with stereotriax run afterwards)"
             )
         self.rc = rc
         self.poll, self.timeout, self.idle = float(poll), float(timeout), idle
