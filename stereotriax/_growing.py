@@ -190,7 +190,7 @@ class GrowingSeries:
             self.ck.clear()
             self.store.remove()
         times = np.array([fs.time for fs in known], float)
-        images = {c: self._checked([fs.photos[c] for fs in known], c) for c in self.cameras}
+        images = {c: self._checked([fs.photos[c] for fs in known], c, times) for c in self.cameras}
         chunks = self.ck.open(self.test, images, times, None)
         self._key = next(iter(chunks.values())).key
         state = self.store.state()
@@ -220,9 +220,16 @@ class GrowingSeries:
         log.info("growing series: %d frame set(s) measured, %d known", self.n, len(known))
         return self.n
 
-    def _checked(self, paths, camera):
-        """A camera's photos with their flags, as :func:`io.check_series` gives them."""
-        return io.check_series(io.ImageSeries(paths=paths, camera=camera), camera=camera)
+    def _checked(self, paths, camera, times):
+        """A camera's photos with their flags, as :func:`io.check_series` gives them.
+
+        Their times are the frame sets' (``times``, s), already read from the
+        ``[photo_times]`` source the caller was given; the photos' EXIF is not read
+        for them (it may be absent, or repeat).
+        """
+        stamps = tuple(np.timedelta64(round(t * 1e9), "ns") for t in times)
+        series = io.ImageSeries(paths=paths, camera=camera, photo_times=stamps)
+        return io.check_series(series, camera=camera)
 
     def _first(self, fs: FramePhotos) -> FrameResult:
         """Frame set 0: every session starts on it; the store is made."""
