@@ -258,7 +258,7 @@ def align(log: xr.Dataset, times, *, max_gap: float | None = None) -> xr.Dataset
     status[outside] = _SA.outside_log
     k = np.clip(np.searchsorted(sl, sp, side="right") - 1, 0, max(sl.size - 2, 0))
     if steps.size:
-        exact = sl[k] == sp
+        exact = (sl[k] == sp) | (sl[k + 1] == sp)  # a logged row: no gap (the last too)
         gap = (steps[k] > max_gap) & ~outside & ~exact
         status[gap] = _SA.gap
     bad = status != _SA.ok

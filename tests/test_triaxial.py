@@ -132,6 +132,12 @@ def test_align_interpolates_and_flags(monotonic):
         align(log, np.array(["2026-12-13T09:00"], dtype="datetime64[s]"))
     wide = align(log, photos, max_gap=500.0)
     assert wide.status.values[4] == 0
+    # a photo at a logged row is no gap, the log's last row after a long step too (a log
+    # that grows while the test is watched ends there)
+    short = read_test_log(stage_log(t[:5], RATE * t[:5]))
+    end = align(short, np.array([0.0, 25.0, 100.0, 200.0]))
+    assert_allclose(end.status, [0, 0, 2, 0], rtol=0, atol=0)
+    assert_allclose(end.ram_displacement[3], RATE * 200.0 * H0, rtol=0, atol=1e-12)
 
 
 def test_align_datetimes():
