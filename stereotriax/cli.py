@@ -128,11 +128,10 @@ def _watch(args) -> int:
     )
     print(f"{'frame':>6s}  {'time':>12s}  local axial strain, q, E_sec, targets not measured")
 
-    def stop(signum, frame):  # the first Ctrl-C ends the watch cleanly; a second aborts
+    def stop(signum, frame):  # SIGTERM ends the watch cleanly (Ctrl-C: Watcher.events)
         watcher.stop()
-        signal.signal(signal.SIGINT, signal.default_int_handler)
 
-    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {signal.SIGTERM: signal.signal(signal.SIGTERM, stop)}
     n = 0
     try:
         for event in watcher:

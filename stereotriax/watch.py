@@ -19,7 +19,7 @@ flags it (``unreadable``).
 
 Frame sets: the photos of all cameras in time order; a frame set starts at the
 earliest photo not yet grouped and takes every camera's photo within ``tolerance``
-seconds of it (``[photo_times] tolerance``; default half the median interval between
+seconds of it (``[photo_times] tolerance``; default half the smallest interval between
 a camera's photos so far), the rule of :func:`stereotriax.io.align_series`. A frame
 set is measured once every camera has a photo in it or a later one (a camera whose
 next photo is later has skipped this one: a flagged gap, ``missing``). A camera that
@@ -36,6 +36,8 @@ import contextlib
 import dataclasses
 import logging
 import os
+import signal
+import threading
 import time as _time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -624,9 +626,15 @@ class Watcher:
     # -- the loop ----------------------------------------------------------------------
 
     def events(self, *, yield_idle: bool = False) -> Iterator:
-        """The frame sets measured and the notices, as they come (see the class)."""
+        """The frame sets measured and the notices, as they come (see the class).
+
+        Run in the main thread (a terminal, a Jupyter cell), the first Ctrl-C (the
+        kernel's interrupt) ends the watch cleanly after the frame set being measured,
+        as :meth:`stop` does; a second one interrupts at once.
+        """
         last_new = _time.monotonic()
         waited: dict = {}
+        previous = _catch_interrupt(self)
         try:
             while not self._stop:
                 now, wall = _time.monotonic(), _time.time()
@@ -658,6 +666,8 @@ class Watcher:
                     yield None
                 self._sleep(self.poll - (_time.monotonic() - now))
         finally:
+            if previous is not None:
+                signal.signal(signal.SIGINT, previous)
             self.close()
 
     def _sleep(self, seconds: float) -> None:
@@ -804,6 +814,18 @@ class Watcher:
             series.measurement(lazy=False).to_netcdf(self.netcdf)
         if self.report is not None and series.n:
             self.report.close(series.n)
+
+
+def _catch_interrupt(watcher: Watcher):
+    """In the main thread: Ctrl-C stops ``watcher``; returns the handler it replaced."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def stop(signum, frame):  # the first Ctrl-C ends the watch cleanly; a second aborts
+        watcher.stop()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    return signal.signal(signal.SIGINT, stop)
 
 
 def _late_line(camera: str, name: str) -> str:

@@ -149,14 +149,11 @@ def test_a_watched_test_gives_the_batch_results(watched):
     for f in frames:
         r = f.result
         assert r.eps_a == pytest.approx(avg[r.index], nan_ok=True, rel=1e-12)
-        # q from the log as it stood then: NaN where it did not define it yet (the
-        # default max_gap, 10x the log's median step, grows with the log: frame set 3,
-        # at the end of a 600 s step, lies in a gap until later rows come)
-        assert np.isnan(r.q) or r.q == pytest.approx(q[r.index], rel=1e-12)
+        # q from the log as it stood then: the live test logs each row before its photos
+        assert r.q == pytest.approx(q[r.index], rel=1e-12)
         assert r.not_measured == int((ok[0] & ~ok[r.index]).sum())
         assert f.line.startswith(f"{r.index:6d}") and "eps_a" in f.line
     assert frames[2].result.not_measured == frames[2].result.measured0 == int(ok[0].sum())
-    assert sum(np.isfinite(f.result.q) for f in frames) >= 4  # 0, 1, 2 and 4 at least
 
 
 def test_a_store_read_while_it_grows_is_its_last_commit(watched, tmp_path):
