@@ -648,8 +648,10 @@ class Watcher:
                 if found:
                     last_new = now
                 final = self.idle is not None and now - last_new >= self.idle
+                if final:  # a camera given up on is reported first
+                    yield from self._stalls(now, waited)
                 yield from self._measure(self.grouper, final=final)
-                yield from self._stalls(now, waited)
+                yield from self._stalls(_time.monotonic(), waited)
                 if self._series is not None:
                     if self._refresh_log():
                         self._series.reanalyse(self._log.dataset())
