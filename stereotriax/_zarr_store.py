@@ -329,7 +329,10 @@ class ResultsStore:
     def commit(self, state: dict) -> None:
         """Write the bookkeeping ``state`` and the consolidated metadata: the commit."""
         self._group(WATCH_GROUP, state)
-        doc = {"metadata": self.meta, "zarr_consolidated_format": 1}
+        # sorted, so that every group's keys are contiguous: zarr-python 3 groups the
+        # consolidated keys with itertools.groupby, and drops the children of a group
+        # whose keys are split (an array added to a group after others were written)
+        doc = {"metadata": dict(sorted(self.meta.items())), "zarr_consolidated_format": 1}
         self._write(".zmetadata", json.dumps(doc, indent=2, allow_nan=False).encode())
 
     def remove(self) -> None:

@@ -149,8 +149,10 @@ def test_a_watched_test_gives_the_batch_results(watched):
     for f in frames:
         r = f.result
         assert r.eps_a == pytest.approx(avg[r.index], nan_ok=True, rel=1e-12)
-        # q from the log as it stood then: the live test logs each row before its photos
-        assert r.q == pytest.approx(q[r.index], rel=1e-12)
+        # q from the log as it stood then: the live test logs each row before its photos,
+        # but frame set 0 may be measured while the log holds one row (no q yet)
+        if not (r.index == 0 and np.isnan(r.q)):
+            assert r.q == pytest.approx(q[r.index], rel=1e-12)
         assert r.not_measured == int((ok[0] & ~ok[r.index]).sum())
         assert f.line.startswith(f"{r.index:6d}") and "eps_a" in f.line
     assert frames[2].result.not_measured == frames[2].result.measured0 == int(ok[0].sum())
@@ -231,7 +233,7 @@ def test_stopped_and_killed_the_watch_goes_on_to_the_same_results(source, watche
     from stereotriax.cli import main
 
     folder = tmp_path / "again"
-    cfg = _project(source, folder)
+    cfg = _project(source, folder, output="results.nc")  # the store: results.zarr beside
     for c in CAMERAS:  # the finished test's photos and log, all there
         shutil.copytree(watched["folder"] / "photos" / c, folder / "photos" / c)
     shutil.copy(watched["folder"] / "log.csv", folder / "log.csv")
@@ -264,6 +266,26 @@ def test_stopped_and_killed_the_watch_goes_on_to_the_same_results(source, watche
     assert survived.points.sizes["time"] >= kept
     # started again: it goes on and ends with batch's results
     assert main(["watch", str(cfg), "--poll", "0.1", "--idle", "1.0"]) == 0
-    _assert_identical(
-        Measurement.open(folder / "results.zarr"), watched["batch"], folder / "log.csv"
-    )
+    for path in ("results.zarr", "results.nc"):  # the netCDF file written at the end
+        _assert_identical(Measurement.open(folder / path), watched["batch"], folder / "log.csv")
+
+
+def test_a_group_that_gains_an_array_later_reads_back(tmp_path):
+    """An analysis group that gains a variable after others were written (nu_sec once
+    three frames are strained) keeps every array: zarr 3 reads each group's consolidated
+    keys only where they are contiguous."""
+    import zarr
+
+    from stereotriax._zarr_store import ResultsStore
+
+    st = ResultsStore(tmp_path / "s.zarr")
+    one = xr.Dataset({"E": ("time", [1.0])}, coords={"time": [0.0]})
+    st.write_group("", one)
+    st.write_group("stiffness", one)
+    st.write_group("strains", one)
+    st.write_group("stiffness", one.assign(nu=2.0))
+    st.commit({"frames": 1})
+    root = zarr.open_consolidated(str(tmp_path / "s.zarr"), mode="r")
+    assert sorted(root["stiffness"].array_keys()) == ["E", "nu", "time"]
+    back = xr.open_zarr(tmp_path / "s.zarr", group="stiffness", consolidated=True)
+    assert float(back["nu"]) == 2.0
