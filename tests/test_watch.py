@@ -289,3 +289,20 @@ def test_a_group_that_gains_an_array_later_reads_back(tmp_path):
     assert sorted(root["stiffness"].array_keys()) == ["E", "nu", "time"]
     back = xr.open_zarr(tmp_path / "s.zarr", group="stiffness", consolidated=True)
     assert float(back["nu"]) == 2.0
+
+
+@pytest.mark.parametrize(
+    ("edit", "key"),
+    [
+        (("stationary = [0, 2]", 'stationary = [0, 2]\nsplit = "time"'), "split"),
+        (('path = "log.csv"', 'path = "log.csv"\nexpand_cell = true'), "expand_cell"),
+    ],
+)
+def test_what_watch_cannot_follow_is_refused_by_name(source, tmp_path, edit, key):
+    from stereotriax.errors import ConfigurationError
+    from stereotriax.watch import Watcher
+
+    cfg = _project(source, tmp_path)
+    cfg.write_text(cfg.read_text().replace(*edit))
+    with pytest.raises(ConfigurationError, match=key):
+        Watcher(cfg)
