@@ -263,8 +263,9 @@ def part_long(args) -> None:
             tracemalloc.stop()
         if len(table) >= 3:
             a, b = table[1], table[-1]  # after the first window (imports, caches warmed)
-            print(f"\nfrom {a[0]} to {b[0]} frame sets: RSS {b[1] - a[1]:+.1f} MB, heap "
-                  f"{b[2] - a[2]:+.1f} MB, time per frame set x{b[4] / a[4]:.2f}")  # fmt: skip
+            heap = f", heap {b[2] - a[2]:+.1f} MB" if args.heap else ""
+            print(f"\nfrom {a[0]} to {b[0]} frame sets: RSS {b[1] - a[1]:+.1f} MB{heap}, "
+                  f"time per frame set x{b[4] / a[4]:.2f}")  # fmt: skip
 
 
 def main(argv=None) -> int:
