@@ -69,7 +69,9 @@ def demo(seed: int, tmp: Path) -> dict:
     strains = Measurement.open(out / "results.nc").strains
     spread = float(np.nanstd(strains.eps_a.isel(time=3).values, ddof=1))
     text = (ROOT / "docs" / "measuring.md").read_text()
-    block = re.findall(r"```python\n(.*?)```", text, flags=re.S)[0]
+    # the section "Open the results in Jupyter": the block that opens results.nc
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    block = next(b for b in blocks if 'Measurement.open("results.nc")' in b)
     ns: dict = {}
     with _chdir(out):
         exec(compile(block, "measuring.md", "exec"), ns)

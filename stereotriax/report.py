@@ -24,6 +24,7 @@ matplotlib is imported only here, with the non-interactive Agg backend.
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -85,7 +86,9 @@ def write_report(
     Returns
     -------
     list of pathlib.Path
-        The figures written.
+        The figures written, each atomically (drawn to a temporary file, then renamed
+        over the old one): a reader, or ``stereotriax watch`` refreshing the report,
+        never leaves half a PNG.
     """
     folder = Path(folder)
     figures = report_figures(m, frames=frames, radius=radius)
@@ -93,7 +96,12 @@ def write_report(
     written = []
     for name, fig in figures.items():
         path = folder / f"{name}.png"
-        fig.savefig(path, dpi=dpi)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+        try:  # a reader never opens half a PNG
+            fig.savefig(tmp, dpi=dpi, format="png")
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
         written.append(path)
     if getattr(m, "cell", None) is not None:
         (folder / "cell.txt").write_text(cell_text(m.cell))

@@ -109,7 +109,9 @@ def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch, ca
         load(tmp_path / f"example_{name}")
     # the docs' Jupyter cell runs on the project and gives the law's secant stiffness
     text = (ROOT / "docs" / "measuring.md").read_text()
-    block = re.findall(r"```python\n(.*?)```", text, flags=re.S)[0]
+    # the section "Open the results in Jupyter": the block that opens results.nc
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    block = next(b for b in blocks if 'Measurement.open("results.nc")' in b)
     monkeypatch.chdir(tmp_path)
     ns = {}
     exec(compile(block, "measuring.md", "exec"), ns)
