@@ -2,9 +2,11 @@
 
 Ground truth: the synthetic laboratory (true cameras, true strain, the stiffness law)
 scores what ``stereotriax calibrate`` and ``stereotriax run`` measured from the
-project folder's files alone. The tolerances come from the distribution over the
-demo's seed 2026 (this run) and seeds 0-4 that ``benchmarks/tolerances.py demo``
-prints; each says what it was, at about 1.6 times its largest value.
+project folder's files alone. The demo photographs the typical laboratory
+(``Laboratory.typical()``: the cell re-seated, warm water, distorting lenses, blur, ...)
+while its files hold the nominal one. The tolerances come from the distribution over
+the demo's seed 2026 (this run) and seeds 0-4 that ``benchmarks/tolerances.py demo``
+prints in that laboratory; each says what it was, at about 1.6 times its largest value.
 """
 
 import json
@@ -30,22 +32,29 @@ def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch, ca
     # the cameras the library calibrated itself from the rendered sheet photos:
     # distance of each calibrated camera centre from the true one, mm
     for name, c in summary["calibration"].items():
-        assert c["centre_error_mm"] < 0.01, (name, c)  # seeds: 0.0034-0.0063 mm, worst camera
+        assert c["centre_error_mm"] < 0.0125, (name, c)  # seeds: 0.0030-0.0078 mm, worst camera
     # image regression axial strain (whole height) against the true strain, every frame
-    # (seeds: 5.1e-6 to 8.1e-6, median 6.9e-6; with icgn's cubic interpolant instead of
-    # the quintic the demo's test.toml asks for, the sub-pixel bias alone gave 1.5e-5)
-    assert summary["axial_strain_max_abs_error"] < 1.3e-5, summary
-    # secant stiffness (same q) at 0.2 % axial strain and above (seeds: 0.16-0.40 %)
+    # (seeds: 1.8e-6 to 5.3e-6, median 3.9e-6; the ideal laboratory's 5.1e-6 to 8.1e-6)
+    assert summary["axial_strain_max_abs_error"] < 8.5e-6, summary
+    # the face-averaged circumferential strain (seeds: 1.1e-5 to 2.2e-5) and the 3D
+    # position of the specimen's dots (seeds: 0.066-0.069 mm: the offset toward the
+    # cameras that one pair cannot see, held at the typed axis, and the wall's radii
+    # as typed; docs/algorithms.md, "The cell's pose")
+    sp = summary["specimen"]
+    assert sp["eps_theta_max_abs_error"] < 3.5e-5, sp
+    assert sp["points_rms_first_mm"] < 0.11, sp
+    assert sp["targets_scored"] == summary["targets_tracked"]
+    # secant stiffness (same q) at 0.2 % axial strain and above (seeds: 0.075-0.29 %)
     st = summary["stiffness"]
     assert st["max_strain_percent"] >= 0.2
-    assert st["max_abs_error_percent_from_0.2%"] < 0.65, st
+    assert st["max_abs_error_percent_from_0.2%"] < 0.5, st
     # precision against the better of assess.precision's two references, named
     prec = summary["precision"]
     assert prec["reference"] in ("relative", "drift")
     assert prec["mm"] == prec[f"{prec['reference']}_mm"]
     other = prec["drift_mm" if prec["reference"] == "relative" else "relative_mm"]
     assert sum(prec["mm"].values()) <= sum(other.values())
-    assert max(prec["mm"].values()) < 0.0012  # seeds: 0.62-0.70 um on the worst axis
+    assert max(prec["mm"].values()) < 0.0018  # seeds: 0.99-1.10 um on the worst axis
     # the printed summary says which reference the precision is against
     from stereotriax.cli import _print_demo
 
@@ -55,18 +64,22 @@ def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch, ca
     assert words[prec["reference"]] in printed and "the better of the two references" in printed
     assert f"{prec['mm']['z'] * 1e3:.2f} um" in printed
     # the element strain noise stated on the figure: finite, far below the 0.4 % strain
-    # (seeds: 7.7e-5 to 8.7e-5), and the scatter the map of a loaded frame carries: the
+    # (seeds: 1.22e-4 to 1.35e-4), and the scatter the map of a loaded frame carries: the
     # element strains of the first loaded photo scatter about their face mean by about
-    # as much (seeds: ratio 0.98 to 1.16; later frames add the tracker's motion-dependent
+    # as much (seeds: ratio 0.94 to 1.15; later frames add the tracker's motion-dependent
     # error)
     noise = summary["element_eps_a_noise"]
-    assert 0 < noise < 1.4e-4
+    assert 0 < noise < 2.2e-4
     from stereotriax.rig import Measurement
 
     first = Measurement.open(tmp_path / "results.nc").strains.eps_a.isel(time=3).values
     spread = np.nanstd(first, ddof=1)
     assert 0.75 < spread / noise < 1.4, (spread, noise)
-    assert summary["cell"]["rendered_differs"] == []
+    # the summary names the laboratory and the cell it rendered apart from the typed one
+    assert summary["laboratory"]["name"] == "typical"
+    assert any(d.startswith("axis_point") for d in summary["cell"]["rendered_differs"])
+    assert summary["cell"]["refined"]["front"]["fitted"]
+    assert "the front face's cell axis refined from the first frame" in printed
     # the project a user would have; summary.json lists every file the demo wrote
     on_disk = sorted(
         p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*") if p.is_file()
@@ -89,7 +102,8 @@ def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch, ca
     assert n_photos == 2 * summary["stiffness"]["frames"]
     assert "front_left" in io.load_calibration_info(tmp_path / "cameras.json")
     head = (tmp_path / "log.csv").read_text().splitlines()[0].split(",")
-    assert head == ["datetime", "load_kN", "cell_kPa", "pore_kPa", "ext_disp_mm", "dV_mm3"]
+    cols = ["datetime", "load_kN", "cell_kPa", "pore_kPa", "ext_disp_mm", "dV_mm3", "water_C"]
+    assert head == cols
     assert len(list((tmp_path / "photos" / "front_left").glob("*.jpg"))) == st["frames"]
     assert io.exif_time(next((tmp_path / "photos" / "front_right").glob("*.jpg"))) is not None
     # the measurement came from the project's files alone: the commands a user runs on
@@ -120,8 +134,8 @@ def test_demo_whole_chain_with_self_calibrated_cameras(tmp_path, monkeypatch, ca
     eps, E = ns["eps_a"].values, ns["E"].values
     big = eps > 2e-3 - 1e-4
     true = ModifiedHyperbola.kasaoka().secant(eps[big])  # at the measured strain
-    # seeds: 0.06-0.16 % at most
-    assert big.any() and np.all(np.abs(E[big] / true - 1) < 0.003), (E[big], true)
+    # seeds: 0.03-0.26 % at most
+    assert big.any() and np.all(np.abs(E[big] / true - 1) < 0.0042), (E[big], true)
 
 
 def test_demo_toml_files_are_valid(tmp_path):
