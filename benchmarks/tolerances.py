@@ -23,7 +23,8 @@ Scenarios (the test each copies):
     API on ground truth + noise), the notebook's generator seeded with the seed.
 ``notebook09``
     ``notebooks/09_stiffness_degradation.ipynb`` whole, the rendered photos' noise
-    seeded with the seed (the stages stay the notebook's); photos in a temporary cache.
+    seeded with the seed (the stages and the laboratory stay the notebook's: the
+    typical one); photos in a temporary cache.
 
 ``tests/test_pipeline.py`` is not here: its photos have no noise, its numbers no seed.
 
@@ -235,7 +236,7 @@ def notebook09(seed: int, tmp: Path) -> dict:
     sys.path.pop(0)
     image_pipeline.CACHE = tmp / "cache"  # the photos of other seeds stay out of the repo
     h = _run_notebook(
-        ROOT / "notebooks" / "09_stiffness_degradation.ipynb", {"seed=9)": f"seed={seed})"}
+        ROOT / "notebooks" / "09_stiffness_degradation.ipynb", {"seed=9,": f"seed={seed},"}
     )["__headline__"]
     out = {}
     for case in ("NL", "L"):

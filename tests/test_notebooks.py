@@ -38,7 +38,9 @@ def headline(nb):
     text = "".join(o.get("text", "") for o in cells[0].outputs if o.get("name") == "stdout")
     values = json.loads(text)
     missing = [
-        k for k, v in values.items() if not k.endswith("_paper_MPa") and not math.isfinite(v)
+        k
+        for k, v in values.items()
+        if k != "laboratory" and not k.endswith("_paper_MPa") and not math.isfinite(v)
     ]
     assert not missing, f"headline numbers not computed (NaN): {missing}"
     return values
@@ -46,6 +48,12 @@ def headline(nb):
 
 def within(value, target, tol):
     return abs(value - target) <= tol
+
+
+#: The laboratory whose rendered photographs notebooks 06-09 measure (their headline's
+#: "laboratory"): the typical one, as the demo renders (issue 21.1). Their tolerances
+#: below were measured in it.
+PHOTOGRAPHED = "typical"
 
 
 # ------------------------------------------------------------------------------------
@@ -135,8 +143,13 @@ def check_05_cell_wall(h):
 
 
 def check_06_consolidation_swelling(h):
-    # from rendered photos measured by sheet -> calibrate -> run (Front + Rear), except
-    # eps_v from the log
+    assert h["laboratory"] == PHOTOGRAPHED
+    # from rendered photos of the typical laboratory measured by sheet -> calibrate -> run
+    # (Front + Rear), except eps_v from the log. Measured (photo seed 6, one run each):
+    # the largest |error| against the observed surface over both cases is, typical
+    # (ideal), eps_a 0.0003 % (0.0007 %), eps_theta 0.034 % (0.022 %; typical: Case L's
+    # Front face), eps_r about the fitted axis 0.010 % (0.020 %), the axis drift 0.005 mm
+    # (0.001 mm); the bars below are unchanged
     for case in ("NL", "L"):
         # per cent strain: image-based averages against the truth on the observed surface
         assert within(
@@ -167,9 +180,13 @@ def check_06_consolidation_swelling(h):
 
 
 def check_07_small_strain_cycles(h):
-    # E_H and nu_H at 250 kPa from rendered photos of cycle 2 measured by sheet ->
-    # calibrate -> run (measured +2.5 % and +3.9 % against the truth); the others
-    # library API on ground truth + noise (no images)
+    assert h["laboratory"] == PHOTOGRAPHED
+    # E_H and nu_H at 250 kPa from rendered photos of cycle 2 of the typical laboratory
+    # measured by sheet -> calibrate -> run (photo seed 7: E_H +1.0 % (NL) and +3.0 % (L)
+    # against the truth, nu_H +0.013 and +0.015; the ideal laboratory gave +2.5 % and
+    # +4.1 %, +0.001 and -0.009); the others library API on ground truth + noise (no
+    # images), its noise measured in the typical laboratory (notebook 03's chain: relative
+    # scatter 0.90 / 1.05 / 2.32 um against the ideal's 0.80 / 0.88 / 1.82 um)
     for case in ("NL", "L"):
         for p in (70, 250):
             # Table 3 over H: the library against the truth to 10 %
@@ -196,7 +213,11 @@ def check_07_small_strain_cycles(h):
 
 
 def check_08_large_strain(h):
-    # every number from rendered photos measured by sheet -> calibrate -> run (Front + Rear)
+    assert h["laboratory"] == PHOTOGRAPHED
+    # every number from rendered photos of the typical laboratory measured by sheet ->
+    # calibrate -> run (Front + Rear). Measured (photo seed 8, one run): the largest
+    # |error| of the strains at 15 % is 0.079 % (Case NL, eps_r about the fitted axis;
+    # the ideal laboratory's 0.046 %), of the Poisson's ratios 0.0024 (ideal 0.0019)
     for case in ("NL", "L"):
         for key in ("eps_a_FR", "eps_theta_FR", "eps_r_FR_fitted_axis"):
             # per cent at 15 %: against the truth on the observed surface to 0.1 %
@@ -212,6 +233,7 @@ def check_08_large_strain(h):
 
 
 def check_09_stiffness_degradation(h):
+    assert h["laboratory"] == PHOTOGRAPHED
     for case in ("NL", "L"):
         for tag, tol_e0, tol_ref in (("H", 0.05, 0.15), ("H3", 0.10, 0.25)):
             # the monotonic branch's fit against the law it was generated from
@@ -233,7 +255,11 @@ def check_09_stiffness_degradation(h):
         # notebook09): the largest error 2.1-6.2 %, always at 0.01 % and always above
         # (the image path's small-strain bias, docs/algorithms "The smallest strains");
         # the ratio 0.019-0.055 above the truth's and 0.007-0.043 above 0.9. (Seed 1
-        # exceeded the former one-run tolerance of 0.05.)
+        # exceeded the former one-run tolerance of 0.05.) Those seeds photographed the ideal
+        # laboratory; in the typical one (seed 9, one run) the largest error is 1.4 % (NL,
+        # at 5 %) and 0.20 % (L), the ratio 0.0014-0.0017 below the truth's and 0.013
+        # below 0.9: its 0.8 px of blur likely takes away the small-strain bias (notebook
+        # 09's summary). The bars are kept until the seeds are re-measured.
         assert h[f"{case}_H_images_E_sec_max_abs_error_percent"] < 10.0
         ratio = h[f"{case}_H_images_E001_over_truth_E0"]
         assert within(ratio, h[f"{case}_H_images_E001_truth_over_truth_E0"], 0.09)
