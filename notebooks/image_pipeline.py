@@ -17,7 +17,8 @@ The photographs are of an actual laboratory
 calibration, its radii and indices off the typed ones, warm water, the wall swelling
 under the cell pressure, distorting lenses (so ``calibrate.toml`` fits ``k1k2``, as
 ``stereotriax calibrate`` tells a user to), blur, vignetting, drifting light, a lamp's
-highlight on the wall, camera clocks seconds apart. ``laboratory="ideal"`` renders the
+highlight on the wall, camera clocks seconds apart; over a stage of many hours its
+trends are bounded (:func:`for_stage`). ``laboratory="ideal"`` renders the
 laboratory exactly as its configuration says. The configuration files hold the nominal
 laboratory either way, and the test log is the stage's own (its apparatus as the
 stage was built), with the laboratory's water temperature column.
