@@ -217,7 +217,7 @@ def check_08_large_strain(h):
     # every number from rendered photos of the typical laboratory measured by sheet ->
     # calibrate -> run (Front + Rear). Measured (photo seed 8, one run): the largest
     # |error| of the strains at 15 % is 0.079 % (Case NL, eps_r about the fitted axis;
-    # the ideal laboratory's 0.046 %), of the Poisson's ratios 0.0024 (ideal 0.0019)
+    # the ideal laboratory's 0.046 %), of the Poisson's ratios 0.0026 (ideal 0.0019)
     for case in ("NL", "L"):
         for key in ("eps_a_FR", "eps_theta_FR", "eps_r_FR_fitted_axis"):
             # per cent at 15 %: against the truth on the observed surface to 0.1 %
@@ -273,6 +273,31 @@ CHECKS = {
 
 def test_every_notebook_has_its_checks():
     assert set(CHECKS) == {p.stem for p in NOTEBOOKS}
+
+
+def test_a_long_stage_bounds_the_typical_laboratorys_trends(monkeypatch):
+    # notebooks/image_pipeline.for_stage against its rule computed by hand: over 80 h the
+    # light, its gradient and the image drift change as over 5 h, the water by 3 K
+    import dataclasses
+
+    from stereotriax.synthetic.laboratory import Laboratory
+
+    monkeypatch.syspath_prepend(str(ROOT / "notebooks"))
+    from image_pipeline import for_stage
+
+    lab = Laboratory.typical()
+    assert for_stage(lab, 2.0) is lab  # short stages: the preset as it is
+    long = for_stage("typical", 80.0)
+    assert long.lighting_drift * 80.0 == pytest.approx(-0.02 * 5.0)
+    assert long.lighting_gradient * 80.0 == pytest.approx(0.02 * 5.0)
+    assert long.camera_noise.drift_rate[1] * 80.0 == pytest.approx(0.05 * 5.0)
+    assert long.water_warming * 80.0 == pytest.approx(3.0)
+    back = dataclasses.replace(
+        long, lighting_drift=-0.02, lighting_gradient=0.02, water_warming=0.1,
+        camera_noise=long.camera_noise.replace(drift_rate=(0.0, 0.05)),
+    )  # fmt: skip
+    assert back == lab  # every other departure kept
+    assert for_stage("ideal", 80.0) == Laboratory.ideal()
 
 
 @pytest.mark.slow
