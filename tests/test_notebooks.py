@@ -248,22 +248,21 @@ def check_09_stiffness_degradation(h):
             assert within(h[f"{case}_{tag}_E001_over_E0"], 0.9, 0.06)
         # resolved from below the paper's 0.005 % over the whole height
         assert h[f"{case}_H_resolved_from_percent"] < 0.005
-        # the monotonic branch from rendered photos (Front face, sheet -> calibrate -> run):
-        # secant modulus against the truth at the same photographs from 0.01 % strain up,
-        # and E(0.01 %) over the apparent E0 against the truth and the paper's 0.9. Over
-        # the notebook's photo seed 9 and seeds 0-4 (benchmarks/tolerances.py
-        # notebook09): the largest error 2.1-6.2 %, always at 0.01 % and always above
-        # (the image path's small-strain bias, docs/algorithms "The smallest strains");
-        # the ratio 0.019-0.055 above the truth's and 0.007-0.043 above 0.9. (Seed 1
-        # exceeded the former one-run tolerance of 0.05.) Those seeds photographed the ideal
-        # laboratory; in the typical one (seed 9, one run) the largest error is 1.4 % (NL,
-        # at 5 %) and 0.20 % (L), the ratio 0.0014-0.0017 below the truth's and 0.013
-        # below 0.9: its 0.8 px of blur likely takes away the small-strain bias (notebook
-        # 09's summary). The bars are kept until the seeds are re-measured.
-        assert h[f"{case}_H_images_E_sec_max_abs_error_percent"] < 10.0
+        # the monotonic branch from rendered photos of the typical laboratory (Front face,
+        # sheet -> calibrate -> run): secant modulus against the truth at the same
+        # photographs from 0.01 % strain up, and E(0.01 %) over the apparent E0 against
+        # the truth and the paper's 0.9. Over the notebook's photo seed 9 and seeds 1-3
+        # (benchmarks/tolerances.py notebook09 --seeds 1,2,3): the largest error
+        # 0.20-2.45 %, the ratio -0.013 to +0.022 from the truth's and -0.025 to +0.010
+        # from 0.9; the bars are twice the largest. The ideal laboratory (seeds 9, 0-4)
+        # gave 2.1-6.2 %, always at 0.01 % and always above (the image path's
+        # small-strain bias on sharp dots, docs/algorithms "The smallest strains"), the
+        # ratio 0.019-0.055 above the truth's and 0.007-0.043 above 0.9: the typical
+        # laboratory's 0.8 px of blur likely takes that bias away (notebook 09's summary)
+        assert h[f"{case}_H_images_E_sec_max_abs_error_percent"] < 5.0
         ratio = h[f"{case}_H_images_E001_over_truth_E0"]
-        assert within(ratio, h[f"{case}_H_images_E001_truth_over_truth_E0"], 0.09)
-        assert within(ratio, 0.9, 0.07)
+        assert within(ratio, h[f"{case}_H_images_E001_truth_over_truth_E0"], 0.045)
+        assert within(ratio, 0.9, 0.05)
 
 
 CHECKS = {
