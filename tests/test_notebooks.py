@@ -38,7 +38,9 @@ def headline(nb):
     text = "".join(o.get("text", "") for o in cells[0].outputs if o.get("name") == "stdout")
     values = json.loads(text)
     missing = [
-        k for k, v in values.items() if not k.endswith("_paper_MPa") and not math.isfinite(v)
+        k
+        for k, v in values.items()
+        if k != "laboratory" and not k.endswith("_paper_MPa") and not math.isfinite(v)
     ]
     assert not missing, f"headline numbers not computed (NaN): {missing}"
     return values
@@ -46,6 +48,12 @@ def headline(nb):
 
 def within(value, target, tol):
     return abs(value - target) <= tol
+
+
+#: The laboratory whose rendered photographs notebooks 06-09 measure (their headline's
+#: "laboratory"): the typical one, as the demo renders (issue 21.1). Their tolerances
+#: below were measured in it.
+PHOTOGRAPHED = "typical"
 
 
 # ------------------------------------------------------------------------------------
@@ -142,8 +150,13 @@ def check_05_cell_wall(h):
 
 
 def check_06_consolidation_swelling(h):
-    # from rendered photos measured by sheet -> calibrate -> run (Front + Rear), except
-    # eps_v from the log
+    assert h["laboratory"] == PHOTOGRAPHED
+    # from rendered photos of the typical laboratory measured by sheet -> calibrate -> run
+    # (Front + Rear), except eps_v from the log. Measured (photo seed 6, one run each):
+    # the largest |error| against the observed surface over both cases is, typical
+    # (ideal), eps_a 0.0003 % (0.0007 %), eps_theta 0.034 % (0.022 %; typical: Case L's
+    # Front face), eps_r about the fitted axis 0.010 % (0.020 %), the axis drift 0.005 mm
+    # (0.001 mm); the bars below are unchanged
     for case in ("NL", "L"):
         # per cent strain: image-based averages against the truth on the observed surface
         assert within(
@@ -174,9 +187,13 @@ def check_06_consolidation_swelling(h):
 
 
 def check_07_small_strain_cycles(h):
-    # E_H and nu_H at 250 kPa from rendered photos of cycle 2 measured by sheet ->
-    # calibrate -> run (measured +2.5 % and +3.9 % against the truth); the others
-    # library API on ground truth + noise (no images)
+    assert h["laboratory"] == PHOTOGRAPHED
+    # E_H and nu_H at 250 kPa from rendered photos of cycle 2 of the typical laboratory
+    # measured by sheet -> calibrate -> run (photo seed 7: E_H +1.0 % (NL) and +3.0 % (L)
+    # against the truth, nu_H +0.013 and +0.015; the ideal laboratory gave +2.5 % and
+    # +4.1 %, +0.001 and -0.009); the others library API on ground truth + noise (no
+    # images), its noise measured in the typical laboratory (notebook 03's chain: relative
+    # scatter 0.90 / 1.05 / 2.32 um against the ideal's 0.80 / 0.88 / 1.82 um)
     for case in ("NL", "L"):
         for p in (70, 250):
             # Table 3 over H: the library against the truth to 10 %
@@ -203,7 +220,11 @@ def check_07_small_strain_cycles(h):
 
 
 def check_08_large_strain(h):
-    # every number from rendered photos measured by sheet -> calibrate -> run (Front + Rear)
+    assert h["laboratory"] == PHOTOGRAPHED
+    # every number from rendered photos of the typical laboratory measured by sheet ->
+    # calibrate -> run (Front + Rear). Measured (photo seed 8, one run): the largest
+    # |error| of the strains at 15 % is 0.079 % (Case NL, eps_r about the fitted axis;
+    # the ideal laboratory's 0.046 %), of the Poisson's ratios 0.0026 (ideal 0.0019)
     for case in ("NL", "L"):
         for key in ("eps_a_FR", "eps_theta_FR", "eps_r_FR_fitted_axis"):
             # per cent at 15 %: against the truth on the observed surface to 0.1 %
@@ -219,6 +240,7 @@ def check_08_large_strain(h):
 
 
 def check_09_stiffness_degradation(h):
+    assert h["laboratory"] == PHOTOGRAPHED
     for case in ("NL", "L"):
         for tag, tol_e0, tol_ref in (("H", 0.05, 0.15), ("H3", 0.10, 0.25)):
             # the monotonic branch's fit against the law it was generated from
@@ -233,18 +255,21 @@ def check_09_stiffness_degradation(h):
             assert within(h[f"{case}_{tag}_E001_over_E0"], 0.9, 0.06)
         # resolved from below the paper's 0.005 % over the whole height
         assert h[f"{case}_H_resolved_from_percent"] < 0.005
-        # the monotonic branch from rendered photos (Front face, sheet -> calibrate -> run):
-        # secant modulus against the truth at the same photographs from 0.01 % strain up,
-        # and E(0.01 %) over the apparent E0 against the truth and the paper's 0.9. Over
-        # the notebook's photo seed 9 and seeds 0-4 (benchmarks/tolerances.py
-        # notebook09): the largest error 2.1-6.2 %, always at 0.01 % and always above
-        # (the image path's small-strain bias, docs/algorithms "The smallest strains");
-        # the ratio 0.019-0.055 above the truth's and 0.007-0.043 above 0.9. (Seed 1
-        # exceeded the former one-run tolerance of 0.05.)
-        assert h[f"{case}_H_images_E_sec_max_abs_error_percent"] < 10.0
+        # the monotonic branch from rendered photos of the typical laboratory (Front face,
+        # sheet -> calibrate -> run): secant modulus against the truth at the same
+        # photographs from 0.01 % strain up, and E(0.01 %) over the apparent E0 against
+        # the truth and the paper's 0.9. Over the notebook's photo seed 9 and seeds 1-3
+        # (benchmarks/tolerances.py notebook09 --seeds 1,2,3): the largest error
+        # 0.20-2.45 %, the ratio -0.013 to +0.022 from the truth's and -0.025 to +0.010
+        # from 0.9; the bars are twice the largest. The ideal laboratory (seeds 9, 0-4)
+        # gave 2.1-6.2 %, always at 0.01 % and always above (the image path's
+        # small-strain bias on sharp dots, docs/algorithms "The smallest strains"), the
+        # ratio 0.019-0.055 above the truth's and 0.007-0.043 above 0.9: the typical
+        # laboratory's 0.8 px of blur likely takes that bias away (notebook 09's summary)
+        assert h[f"{case}_H_images_E_sec_max_abs_error_percent"] < 5.0
         ratio = h[f"{case}_H_images_E001_over_truth_E0"]
-        assert within(ratio, h[f"{case}_H_images_E001_truth_over_truth_E0"], 0.09)
-        assert within(ratio, 0.9, 0.07)
+        assert within(ratio, h[f"{case}_H_images_E001_truth_over_truth_E0"], 0.045)
+        assert within(ratio, 0.9, 0.05)
 
 
 CHECKS = {
@@ -254,6 +279,31 @@ CHECKS = {
 
 def test_every_notebook_has_its_checks():
     assert set(CHECKS) == {p.stem for p in NOTEBOOKS}
+
+
+def test_a_long_stage_bounds_the_typical_laboratorys_trends(monkeypatch):
+    # notebooks/image_pipeline.for_stage against its rule computed by hand: over 80 h the
+    # light, its gradient and the image drift change as over 5 h, the water by 3 K
+    import dataclasses
+
+    from stereotriax.synthetic.laboratory import Laboratory
+
+    monkeypatch.syspath_prepend(str(ROOT / "notebooks"))
+    from image_pipeline import for_stage
+
+    lab = Laboratory.typical()
+    assert for_stage(lab, 2.0) is lab  # short stages: the preset as it is
+    long = for_stage("typical", 80.0)
+    assert long.lighting_drift * 80.0 == pytest.approx(-0.02 * 5.0)
+    assert long.lighting_gradient * 80.0 == pytest.approx(0.02 * 5.0)
+    assert long.camera_noise.drift_rate[1] * 80.0 == pytest.approx(0.05 * 5.0)
+    assert long.water_warming * 80.0 == pytest.approx(3.0)
+    back = dataclasses.replace(
+        long, lighting_drift=-0.02, lighting_gradient=0.02, water_warming=0.1,
+        camera_noise=long.camera_noise.replace(drift_rate=(0.0, 0.05)),
+    )  # fmt: skip
+    assert back == lab  # every other departure kept
+    assert for_stage("ideal", 80.0) == Laboratory.ideal()
 
 
 @pytest.mark.slow
