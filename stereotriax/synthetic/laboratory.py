@@ -575,8 +575,10 @@ class Laboratory:
             )
             out = out * gain.astype(np.float32)[None, :, None]
         if test and self.highlight is not None and cell is not None:
+            # keyed by the radius to 0.01 mm: the wall swells by micrometres with the
+            # cell pressure frame by frame, which moves the band by far less than a pixel
             band = _highlight_band(
-                camera, cell.axis_point, cell.axis_direction, cell.outer_radius,
+                camera, cell.axis_point, cell.axis_direction, round(cell.outer_radius, 2),
                 self.highlight, (w, h),
             )  # fmt: skip
             out = out + band[:, :, None]
