@@ -37,12 +37,14 @@ at 1/4 scale, homogeneous strain with ``er = -ea/2``, both cameras of a face
 (``benchmarks/large_strain.py``): in steps of 1 % or 2 % to 20 %, and in uneven steps
 (1 % to 5 % then 2 %; 0, 0.5, 1, 2, 3.5, 5, 7, ... 15 %), every target, the
 low-contrast coloured reference dots included, is measured in every frame (tested to
-15 %), none even needs a second search, with displacement errors of 0.023 px RMS at
-15 % and 0.032 px at 20 %; so too, to 15 %, with 3.5 mm dots (0.040 px) and with
-1 px of optical blur (0.033 px). ``template="previous"`` correlates each frame with the
-one before (the paper's choice): it follows any change of appearance, and measured
-every target too, but the per-step errors add up as a random walk (0.059 px RMS at
-15 % with 1 % steps, 2.5x the reference's; 0.035 px with the uneven steps), so use it
+15 %), none even needs a second search, with displacement errors of 0.010 px RMS at
+15 % and 0.012 px at 20 %; so too, to 15 %, with 3.5 mm dots (0.061-0.065 px, up to
+0.30 px: the subset reaches the neighbouring dots, whose pixels the edge mask leaves
+out) and with 1 px of optical blur (0.017-0.023 px). ``template="previous"``
+correlates each frame with the one before (the paper's choice): it follows any change
+of appearance, and measured every target too, but the per-step errors add up as a
+random walk (0.036 px RMS at 15 % with 1 % steps, 3.6x the reference's; 0.016 px with
+the uneven steps), so use it
 only when the dots' look changes in ways an affine map cannot follow (lighting, strong
 non-affine distortion of a dot) or beyond 20 %. ``template="auto"`` keeps the
 reference template of a target until its ZNCC drops below ``zncc_threshold``, then
