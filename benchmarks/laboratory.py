@@ -49,7 +49,7 @@ import numpy as np
 from stereotriax import demo, io
 from stereotriax.config import calibrate_config, run_config
 from stereotriax.errors import StereotriaxError
-from stereotriax.synthetic import DEPARTURES, Laboratory, ground_truth
+from stereotriax.synthetic import DEPARTURES, Laboratory
 
 
 class _GuardLog(logging.Handler):
@@ -79,30 +79,6 @@ def cases(names):
             raise SystemExit(f"unknown case(s) {unknown}; choose from {list(out)}")
         out = {n: out[n] for n in names}
     return out
-
-
-def _specimen_errors(m, truth, settings):
-    """3D RMS of the dots (mm) and the largest lateral-strain error over the frames."""
-    dfm = demo._delayed(truth.stage.deformation, truth.delay)
-    gt = ground_truth(truth.specimen, dfm, truth.times, ("front",))
-    vis = gt["visible"].values[0]
-    key = {
-        (int(r), int(c)): i
-        for i, (r, c) in enumerate(zip(gt.face_row.values[0], gt.face_col.values[0], strict=True))
-        if vis[i]
-    }
-    p = m.points.isel(face=0)
-    labels = zip(p.row.values, p.col.values, strict=True)
-    idx = np.array([key.get((int(r), int(c)), -1) for r, c in labels])
-    keep = idx >= 0
-    meas = np.stack([p[a].values[:, keep] for a in "xyz"], -1)
-    true = np.stack([gt[a].values[:, 0, idx[keep]] for a in "xyz"], -1)
-    err = np.linalg.norm(meas - true, axis=-1)
-    rms = float(np.sqrt(np.nanmean(err**2)))
-    t_stage = np.clip(truth.times - truth.delay, 0, None)
-    er_true = np.interp(t_stage, truth.stage.times, truth.stage.truth["eps_r"].values)
-    er = m.average["eps_theta"].values
-    return rms, float(np.nanmax(np.abs(er - er_true)))
 
 
 def _gist(exc) -> str:
@@ -153,7 +129,8 @@ def measure(name, lab, distortion, *, scale, seed, full):
         row["no_log"] = int(np.isnan(curve["q"].values).sum())
         eps_true = truth.eps_a
         row["eps_a"] = float(np.nanmax(np.abs(curve["eps_a"].values - eps_true)))
-        row["rms"], row["eps_t"] = _specimen_errors(m, truth, settings)
+        err = demo.specimen_errors(m, truth)  # 3D RMS (mm), circumferential strain error
+        row["rms"], row["eps_t"] = err["points_rms_mm"], err["eps_theta_max_abs_error"]
         big = eps_true >= 2e-3
         with np.errstate(invalid="ignore", divide="ignore"):
             err = 100.0 * (curve["E_sec"].values / truth.law.secant(eps_true) - 1.0)
