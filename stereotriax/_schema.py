@@ -202,9 +202,10 @@ def test_table() -> Table:
              doc="The stereo guard's limit: a face whose first-frame rays miss by more than "
              "this many times the expected miss distance (after the cell's refinement) "
              "stops the run."),
-        Key(name="uncertainty", kind="boolean", default=True,
+        Key(name="uncertainty", kind="boolean", default=False,
             doc="Give every point, strain and modulus its standard uncertainty, random and "
-            "systematic (docs: Uncertainty); false: results bit for bit as without it."),
+            "systematic (docs: Uncertainty); false (default: it adds about half to a short "
+            "run's time): results bit for bit as without it."),
     )  # fmt: skip
     doc = "How the photos are measured (`rig.Test`)."
     return Table(name="[test]", keys=keys, cls=Test, doc=doc)

@@ -27,7 +27,8 @@ Example (paths are relative to the configuration file)::
     reference_frames = 1         # photos at rest averaged for the stiffness's zero
     fit_cell = true              # refine the cell's axis from the first frame (cellfit)
     face_miss_ratio = 3.0        # stop a face whose rays miss by more x the expected miss
-    uncertainty = true           # every point, strain and modulus with its uncertainty
+    uncertainty = true           # every point, strain and modulus with its uncertainty (off
+                                 # by default)
 
     [uncertainty]                # optional: stated tolerances (docs: Uncertainty)
     print_scale = 0.001          # the sheet's print scale; also sheet_dot_diameter, dot_diameter
@@ -491,7 +492,7 @@ def _load_config(path: Path, photos: bool = True) -> RunConfig:
     for i, f in enumerate(cfg["faces"]):
         listed = series if photos else None
         faces.append(_face(f, f"faces[{i}]", root, listed, times, folders, covariances))
-    inputs, log_unc = _uncertainty(cfg, test_opts.pop("uncertainty", True), covariances)
+    inputs, log_unc = _uncertainty(cfg, test_opts.pop("uncertainty", False), covariances)
     kw = {"grid": grid, "tracker": tracker, "dot_diameter": specimen.get("dot_diameter")}
     kw["uncertainty"] = False if inputs is None else inputs
     test = build(functools.partial(Test, faces), {**kw, **test_opts}, "[test]")

@@ -283,6 +283,7 @@ order = 5                     # quintic B-splines: half the sub-pixel bias of cu
 [test]
 {stationary}
 chunk = 25
+uncertainty = true            # every point, strain and modulus with its standard uncertainty
 """
     text += _face_tables(faces, R, r)
     if WRITE_SPECIMEN_AND_LOG if specimen_and_log is None else specimen_and_log:

@@ -524,7 +524,8 @@ def test_property_align_flags_every_photo_it_cannot_interpolate(log_t, photo_t, 
     outside = (tp < tl[0]) | (tp > tl[-1])
     assert (s[outside] == ALIGN.outside_log).all()
     k = np.clip(np.searchsorted(tl, tp, side="right") - 1, 0, tl.size - 2)
-    in_gap = ~outside & (np.diff(tl)[k] > max_gap) & (tl[k] != tp)
+    # a photo at a logged row is no gap, at either end of a long step (the log's last too)
+    in_gap = ~outside & (np.diff(tl)[k] > max_gap) & (tl[k] != tp) & (tl[k + 1] != tp)
     assert (s[in_gap] == ALIGN.gap).all()
     ok = s == ALIGN.ok
     assert ok.sum() == (~outside & ~in_gap).sum()

@@ -121,7 +121,7 @@ def _write_log(lab, path, *, lag=30.0):
     ).to_csv(path, index=False)
 
 
-def _write_config(lab, tmp_path, *, specimen=True, log=True, extra=""):
+def _write_config(lab, tmp_path, *, specimen=True, log=True, extra="", uncertainty=False):
     shutil.copy(lab["cameras_file"], tmp_path / "cameras.json")  # the calibrated cameras
     cams = "\n".join(
         f'[[faces.cameras]]\nname = "{c}"\nimages = "{lab["out"] / "photos" / c}"\n'
@@ -133,7 +133,7 @@ def _write_config(lab, tmp_path, *, specimen=True, log=True, extra=""):
         f'[grid]\nlayout = "{lab["specimen"].grid}"\n'
         'row_colour = "red"\ncolumn_colour = "green"\n',
         '[tracker]\nmethod = "icgn"\n',
-        "[test]\nstationary = [0, 3]\nchunk = 4\n",
+        f"[test]\nstationary = [0, 3]\nchunk = 4\nuncertainty = {str(uncertainty).lower()}\n",
     ]
     if specimen:
         parts.append(f"[specimen]\nheight = {H0}\ndiameter = {D0}\ndot_diameter = 2.5\n")
@@ -161,7 +161,7 @@ def run(lab, tmp_path_factory):
     from stereotriax.cli import main
 
     tmp = tmp_path_factory.mktemp("run")
-    cfg = _write_config(lab, tmp)
+    cfg = _write_config(lab, tmp, uncertainty=True)  # the report's uncertainty map too
     assert main(["run", str(cfg), "--quiet", "-v"]) == 0
     return {"dir": tmp, "m": Measurement.open(tmp / "out" / "results.nc")}
 
@@ -333,7 +333,7 @@ def test_run_writes_the_report(run):
     names = {p.name for p in (run["dir"] / "out" / "report").iterdir()}
     assert names == {
         "strain_map_front.png",
-        "strain_uncertainty_front.png",  # the run has the uncertainty ([test] default)
+        "strain_uncertainty_front.png",  # the run has the uncertainty ([test] uncertainty)
         "axial_strain.png",
         "q_strain.png",
         "stiffness.png",

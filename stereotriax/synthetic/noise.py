@@ -206,8 +206,11 @@ class CameraNoise:
                 # INTER_CUBIC (a tabulated kernel) biases sub-pixel shifts by up to 40 %
                 from scipy import ndimage
 
-                shift = (dv, du) if img.ndim == 2 else (dv, du, 0.0)
-                img = ndimage.shift(img, shift, order=3, mode="reflect").astype(np.float32)
+                # channel by channel: a 3D shift also spline-filters across the three
+                # channels, 5x the time for nothing
+                planes = [img] if img.ndim == 2 else [img[..., c] for c in range(img.shape[2])]
+                planes = [ndimage.shift(q, (dv, du), order=3, mode="reflect") for q in planes]
+                img = (planes[0] if img.ndim == 2 else np.stack(planes, -1)).astype(np.float32)
         if self.psf_sigma > 0:
             img = cv2.GaussianBlur(
                 img,
