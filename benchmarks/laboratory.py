@@ -170,8 +170,8 @@ def main():
         "\nguard: the first frame's median ray miss over what the calibration allows "
         "(stops above 3); centre: camera-centre error, mm; 3D RMS: the specimen's dots "
         "over all frames, mm; eps_a, eps_t: largest error over the frames; E_sec: largest "
-        "error from 0.2 % strain; no log: photos the log does not cover (its rows are at the "
-        "photo times of its own clock, so a camera clock ahead puts the last photo past it)."
+        "error from 0.2 % strain; no log: photos the log does not cover (it logs every minute "
+        "and at the photos, from a minute before the first to a minute after the last)."
     )
 
 
