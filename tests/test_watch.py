@@ -17,6 +17,7 @@ the same photos (machinery), not either with the truth.
 import importlib
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -68,7 +69,9 @@ def _project(source: Path, dest: Path, *, output="results.zarr", checkpoint=True
     text = text.replace('path = "results.nc"', f'path = "{output}"\n{ck}report = false')
     text = text.replace("chunk = 25", "chunk = 2")  # chunks filled and started while watched
     # watch measures without the standard uncertainties: so does the batch run it is held to
-    text = text.replace("[test]\n", "[test]\nuncertainty = false\n", 1)
+    text = re.sub(r"^uncertainty = true.*$", "uncertainty = false", text, flags=re.M)
+    if "uncertainty = false" not in text:
+        text = text.replace("[test]\n", "[test]\nuncertainty = false\n", 1)
     (dest / "test.toml").write_text(text)
     shutil.copy(source / "cameras.json", dest / "cameras.json")
     return dest / "test.toml"
